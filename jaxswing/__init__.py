@@ -1,0 +1,47 @@
+"""jaxswing: differentiable design of hip-exoskeleton swing-assistance torque profiles.
+
+Importing jaxswing turns on float64 in JAX: the swing constraints are met to 1e-10 and
+compared with an independent solver to 1e-9, which float32 cannot resolve.
+"""
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+__version__ = "0.1.0"
+
+from .costs import COSTS, exact_costs  # noqa: E402
+from .nlp import NLPResult, SolverOptions  # noqa: E402
+from .params import (  # noqa: E402
+    FREQUENCY_FACTORS,
+    LegParams,
+    SwingTask,
+    natural_frequency,
+    swing_task,
+    swing_time,
+)
+from .pendulum import pendulum_vector_field  # noqa: E402
+from .simulate import RK4, Trajectory, rollout, rollout_diffrax  # noqa: E402
+from .solve import DiscreteConfig, PendulumProblem, pendulum_problem, solve_pendulum  # noqa: E402
+
+__all__ = [
+    "COSTS",
+    "FREQUENCY_FACTORS",
+    "RK4",
+    "DiscreteConfig",
+    "LegParams",
+    "NLPResult",
+    "PendulumProblem",
+    "SolverOptions",
+    "SwingTask",
+    "Trajectory",
+    "exact_costs",
+    "natural_frequency",
+    "pendulum_problem",
+    "pendulum_vector_field",
+    "rollout",
+    "rollout_diffrax",
+    "solve_pendulum",
+    "swing_task",
+    "swing_time",
+]

@@ -1,0 +1,192 @@
+"""Integration of a leg under a knot torque profile on a grid that lands on the knot times.
+
+Two integrators of the same arithmetic:
+
+- `rollout`: classic RK4 in a `lax.scan`, `substeps` steps per knot interval. This is the
+  optimiser's inner loop: it supports reverse-over-forward differentiation (exact Hessians)
+  and is about 6× faster under `vmap` than stepping a diffrax solver (README, "Solver choice").
+- `rollout_diffrax`: the same problem through `diffrax.diffeqsolve`, with diffrax's RK4
+  tableau on the same grid by default, or any diffrax solver and step-size controller
+  (adaptive high-order reference solves in the tests and validation).
+
+The two agree to round-off on the same grid (tests/test_simulate.py).
+
+A vector field has the signature `vector_field(t, state, torque_nm, args) -> dstate`.
+Knot torques act by zero-order hold over equal intervals of [0, T] (`"zoh"`), or by linear
+interpolation between the knot start times, the last value held over the last interval
+(`"linear"`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Callable
+
+import diffrax
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+INTERPOLATIONS = ("zoh", "linear")
+
+
+class RK4(diffrax.AbstractERK):
+    """The classic fourth-order Runge–Kutta method as a diffrax solver."""
+
+    tableau = diffrax.ButcherTableau(
+        c=np.array([0.5, 0.5, 1.0]),
+        b_sol=np.array([1 / 6, 1 / 3, 1 / 3, 1 / 6]),
+        b_error=np.zeros(4),
+        a_lower=(np.array([0.5]), np.array([0.0, 0.5]), np.array([0.0, 0.0, 1.0])),
+    )
+    interpolation_cls = diffrax.ThirdOrderHermitePolynomialInterpolation.from_k
+
+
+@dataclasses.dataclass(frozen=True)
+class Trajectory:
+    """States on the integration grid.
+
+    `state[k, i]` is the state at `t[k, i] = (k + i/S)·Δt`, for knot interval k and
+    substep i = 0..S (so `state[k, S] == state[k + 1, 0]`); `torque_nm[k, i]` is the torque
+    acting there. Shapes: `t`, `torque_nm` (N, S+1); `state` (N, S+1, n_state).
+    """
+
+    t: jax.Array
+    state: jax.Array
+    torque_nm: jax.Array
+
+    @property
+    def final_state(self):
+        return self.state[-1, -1]
+
+    def integral(self, values):
+        """∫ values dt over the swing by the trapezoid rule on the grid (values: (N, S+1))."""
+        dt = self.t[0, 1] - self.t[0, 0]
+        return jnp.sum(0.5 * dt * (values[:, 1:] + values[:, :-1]))
+
+
+jax.tree_util.register_dataclass(Trajectory, data_fields=["t", "state", "torque_nm"], meta_fields=[])
+
+
+def _interval_torque(torque_knots, interpolation):
+    """(u at interval start, u at interval end) per knot interval."""
+    if interpolation == "zoh":
+        return torque_knots, torque_knots
+    if interpolation == "linear":
+        return torque_knots, jnp.concatenate([torque_knots[1:], torque_knots[-1:]])
+    raise ValueError(f"interpolation must be one of {INTERPOLATIONS}, got {interpolation!r}")
+
+
+def rollout(
+    vector_field: Callable,
+    initial_state,
+    torque_knots,
+    swing_time_s,
+    args,
+    substeps: int = 20,
+    interpolation: str = "zoh",
+) -> Trajectory:
+    """Integrate `vector_field` from `initial_state` over one swing with fixed-step RK4.
+
+    **Arguments:**
+    - `vector_field`: `f(t, state, torque_nm, args)`.
+    - `initial_state`: state at t = 0.
+    - `torque_knots`: (N,) knot torques in N·m.
+    - `swing_time_s`: swing duration T; knot interval Δt = T/N, step h = Δt/substeps.
+    - `args`: passed to the vector field (e.g. `LegParams`).
+    - `substeps`: RK4 steps per knot interval.
+    - `interpolation`: `"zoh"` or `"linear"`.
+
+    **Returns:** a `Trajectory`.
+    """
+    n = torque_knots.shape[0]
+    dt = swing_time_s / n
+    h = dt / substeps
+    u_start, u_end = _interval_torque(torque_knots, interpolation)
+    frac = jnp.arange(substeps + 1) / substeps
+
+    def interval(state, inputs):
+        k, u0, u1 = inputs
+        t0 = k * dt
+
+        def torque_at(s):  # s: fraction of the interval
+            return u0 + (u1 - u0) * s
+
+        def step(x, i):
+            t = t0 + i * h
+            s = i / substeps
+            ds = 1.0 / substeps
+            k1 = vector_field(t, x, torque_at(s), args)
+            k2 = vector_field(t + h / 2, x + h / 2 * k1, torque_at(s + ds / 2), args)
+            k3 = vector_field(t + h / 2, x + h / 2 * k2, torque_at(s + ds / 2), args)
+            k4 = vector_field(t + h, x + h * k3, torque_at(s + ds), args)
+            x_next = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            return x_next, x_next
+
+        x_end, xs = jax.lax.scan(step, state, jnp.arange(substeps))
+        states = jnp.concatenate([state[None], xs], axis=0)
+        return x_end, (t0 + frac * dt, states, torque_at(frac))
+
+    _, (t, states, torque) = jax.lax.scan(
+        interval, initial_state, (jnp.arange(n), u_start, u_end)
+    )
+    return Trajectory(t=t, state=states, torque_nm=torque)
+
+
+def rollout_diffrax(
+    vector_field: Callable,
+    initial_state,
+    torque_knots,
+    swing_time_s,
+    args,
+    substeps: int = 20,
+    interpolation: str = "zoh",
+    solver: diffrax.AbstractSolver | None = None,
+    stepsize_controller: diffrax.AbstractStepSizeController | None = None,
+    max_steps: int = 4096,
+) -> Trajectory:
+    """`rollout` through `diffrax.diffeqsolve`, one solve per knot interval.
+
+    Integrating interval by interval keeps every step inside one torque segment, so the
+    zero-order hold never straddles a knot. With the defaults (diffrax `RK4`, `substeps`
+    constant steps) it reproduces `rollout`; pass an adaptive solver and a
+    `diffrax.PIDController` for a reference solve (states are still saved on the grid).
+    """
+    n = torque_knots.shape[0]
+    dt = swing_time_s / n
+    u_start, u_end = _interval_torque(torque_knots, interpolation)
+    solver = RK4() if solver is None else solver
+    frac = jnp.arange(substeps + 1) / substeps
+
+    def field(t, x, seg):
+        t0, u0, u1 = seg
+        return vector_field(t, x, u0 + (u1 - u0) * (t - t0) / dt, args)
+
+    def interval(state, inputs):
+        k, u0, u1 = inputs
+        t0 = k * dt
+        ts = t0 + frac * dt
+        controller = stepsize_controller
+        dt0 = None
+        if controller is None:
+            controller = diffrax.StepTo(ts=ts)
+        else:
+            dt0 = dt / substeps
+        sol = diffrax.diffeqsolve(
+            diffrax.ODETerm(field),
+            solver,
+            t0,
+            t0 + dt,
+            dt0,
+            state,
+            args=(t0, u0, u1),
+            saveat=diffrax.SaveAt(ts=ts),
+            stepsize_controller=controller,
+            max_steps=max_steps,
+        )
+        return sol.ys[-1], (ts, sol.ys, u0 + (u1 - u0) * frac)
+
+    _, (t, states, torque) = jax.lax.scan(
+        interval, initial_state, (jnp.arange(n), u_start, u_end)
+    )
+    return Trajectory(t=t, state=states, torque_nm=torque)

@@ -1,0 +1,165 @@
+"""Constrained discrete-torque optimisation of the pendulum swing, batched.
+
+Unknowns z = (u_1..u_N, t): N knot torques and the epigraph bound t of the peak cost
+(t is pinned to 0 by a t² term for the other costs, so every problem has the same shape and
+a batch may mix costs). Constraints: the swing ends at rest at θT (x(0) is fixed by the
+rollout); for positive work, u_k ≥ 0 and ω ≥ 0 at every integrator step except t = 0 and
+t = T (where ω = 0), which together give τ·ω ≥ 0 along the whole trajectory. Masked
+constraints are replaced by the constant 1, which leaves the solution untouched.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import nlp
+from .costs import COSTS, exact_costs, surrogate_costs
+from .params import N_KNOTS, LegParams, SwingTask, swing_task
+from .pendulum import pendulum_vector_field
+from .simulate import rollout
+
+
+@dataclasses.dataclass(frozen=True)
+class PendulumProblem:
+    """One pendulum problem: leg, task, cost weights over `COSTS`, positive-work flag."""
+
+    leg: LegParams
+    task: SwingTask
+    cost_weights: jax.Array
+    positive_work: jax.Array
+
+
+jax.tree_util.register_dataclass(
+    PendulumProblem, data_fields=["leg", "task", "cost_weights", "positive_work"], meta_fields=[]
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class DiscreteConfig:
+    """Discretisation: knots, RK4 substeps per knot, interpolation, linearised gravity."""
+
+    n_knots: int = N_KNOTS
+    substeps: int = 20
+    interpolation: str = "zoh"
+    linearised: bool = False
+
+
+def pendulum_problem(cost="rms", positive_work=False, freq_factor=1.0, leg=None, task=None):
+    """A `PendulumProblem` for a named cost at a frequency factor of NF."""
+    if cost not in COSTS:
+        raise ValueError(f"unknown cost {cost!r}; choose from {', '.join(COSTS)}")
+    leg = LegParams() if leg is None else leg
+    task = swing_task(freq_factor, leg) if task is None else task
+    weights = jnp.asarray(np.eye(len(COSTS))[COSTS.index(cost)])
+    return PendulumProblem(leg, task, weights, jnp.asarray(float(positive_work)))
+
+
+def trajectory_of(u, problem: PendulumProblem, config: DiscreteConfig = DiscreteConfig()):
+    """The swing produced by knot torques `u` from rest at θ0."""
+    field = functools.partial(_field, linearised=config.linearised)
+    x0 = jnp.stack([jnp.asarray(problem.task.theta0_rad, float), jnp.zeros(())])
+    return rollout(
+        field, x0, u, problem.task.swing_time_s, problem.leg, config.substeps, config.interpolation
+    )
+
+
+def _field(t, x, u, leg, linearised):
+    return pendulum_vector_field(t, x, u, leg, linearised)
+
+
+def _problem(z, p, config):
+    """(objective, terminal residuals, inequalities) of one pendulum problem, one rollout."""
+    u, t = z[:-1], z[-1]
+    traj = trajectory_of(u, p, config)
+    peak_weight = p.cost_weights[COSTS.index("peak")]
+    objective = p.cost_weights @ surrogate_costs(u, t, traj, p.leg, p.task) + (1 - peak_weight) * t**2
+    target = jnp.stack([jnp.asarray(p.task.thetaT_rad, float), jnp.zeros(())])
+    omega = traj.state[:, 1:, 1].reshape(-1)[:-1]
+    pw_rows = jnp.concatenate([u, omega])
+    peak_rows = jnp.concatenate([t - u, t + u])
+    inequality = jnp.concatenate(
+        [jnp.where(p.positive_work > 0.5, pw_rows, 1.0), jnp.where(peak_weight > 0.5, peak_rows, 1.0)]
+    )
+    return objective, traj.final_state - target, inequality
+
+
+def initial_guess(problem: PendulumProblem, config: DiscreteConfig = DiscreteConfig()):
+    """Start point: torque that moves a free inertia along a smooth ramp, plus gravity."""
+    n = config.n_knots
+    T = problem.task.swing_time_s
+    th0, thT = problem.task.theta0_rad, problem.task.thetaT_rad
+    s = (jnp.arange(n) + 0.5) / n
+    theta = th0 + (thT - th0) * (0.5 - 0.5 * jnp.cos(jnp.pi * s))
+    accel = (thT - th0) * 0.5 * (jnp.pi / T) ** 2 * jnp.cos(jnp.pi * s)
+    leg = problem.leg
+    u = leg.inertia_kg_m2 * accel + leg.mass_kg * leg.g_m_s2 * leg.length_m * jnp.sin(theta)
+    u = jnp.where(problem.positive_work > 0.5, jnp.maximum(u, 0.0) + 0.5, u)
+    t = jnp.max(jnp.abs(u)) * 1.2 + 1.0
+    return jnp.concatenate([u, t[None]])
+
+
+@functools.lru_cache(maxsize=None)
+def batch_solver(config: DiscreteConfig = DiscreteConfig(), options: nlp.SolverOptions = nlp.SolverOptions()):
+    """A jitted solver for a batch of `PendulumProblem`s (leading axis on every leaf)."""
+    problem = functools.partial(_problem, config=config)
+
+    def one(p):
+        return nlp.solve(problem, initial_guess(p, config), p, options)
+
+    return jax.jit(jax.vmap(one))
+
+
+def stack_problems(problems):
+    """Stack a list of problems into one batched problem."""
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack([jnp.asarray(x, float) for x in xs]), *problems)
+
+
+def solve_pendulum(problems, config: DiscreteConfig = DiscreteConfig(), options=nlp.SolverOptions()):
+    """Solve a list of problems in one compiled, vmapped call.
+
+    **Returns:** a list of dicts with the knot torques, exact costs, end-state errors and the
+    convergence report, one per problem, in order.
+    """
+    batch = stack_problems(problems)
+    res = batch_solver(config, options)(batch)
+    diag = jax.device_get(_diagnostics(config)(res.z[:, :-1], batch))
+    res = jax.device_get(res)
+    out = []
+    for i in range(len(problems)):
+        d = jax.tree_util.tree_map(lambda x: x[i], diag)
+        out.append(
+            {
+                "torque_nm": np.asarray(res.z[i, :-1]),
+                "time_s": d["time_s"],
+                "theta_rad": d["theta_rad"],
+                "costs": {k: float(v) for k, v in d["costs"].items()},
+                "terminal_angle_error_rad": float(d["terminal_error"][0]),
+                "terminal_velocity_rad_s": float(d["terminal_error"][1]),
+                "min_power_w": float(d["min_power_w"]),
+                "iterations": int(res.iterations[i]),
+                "max_violation": float(res.max_violation[i]),
+                "converged": bool(res.converged[i]),
+            }
+        )
+    return out
+
+
+@functools.lru_cache(maxsize=None)
+def _diagnostics(config: DiscreteConfig):
+    def one(u, p):
+        traj = trajectory_of(u, p, config)
+        target = jnp.stack([jnp.asarray(p.task.thetaT_rad, float), jnp.zeros(())])
+        return {
+            "time_s": traj.t[:, 0],
+            "theta_rad": traj.state[:, 0, 0],
+            "costs": exact_costs(u, traj, p.leg, p.task),
+            "terminal_error": traj.final_state - target,
+            "min_power_w": jnp.min(traj.torque_nm * traj.state[..., 1]),
+        }
+
+    return jax.jit(jax.vmap(one))

@@ -1,0 +1,119 @@
+"""The main job: optimise, validate and export swing-assistance profiles across frequencies.
+
+    python sweeps/freq_weight.py [--out results] [--freqs 0.8,0.9,1.1,1.2] [--stages pendulum] [--smoke]
+
+Writes DIR/summary.json (schema jaxswing.summary/1) and DIR/figures/. A stage run on its
+own updates only its own keys of an existing summary, so nothing earlier is lost.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+STAGES = ("pendulum",)
+SCHEMA = "jaxswing.summary/1"
+
+
+class BadInput(Exception):
+    """A user error: reported in one line, exit status 2."""
+
+
+def parse_args(argv):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[1])
+    p.add_argument("--out", default="results", help="output folder (default: results)")
+    p.add_argument("--freqs", default="0.8,0.9,1.1,1.2", help="frequency factors of NF, comma list")
+    p.add_argument("--stages", default=",".join(STAGES), help=f"comma list of {', '.join(STAGES)}")
+    p.add_argument("--costs", default=None, help="pendulum costs, comma list (default: all six)")
+    p.add_argument("--smoke", action="store_true", help="tiny and fast, for tests")
+    args = p.parse_args(argv)
+    try:
+        args.freqs = [float(x) for x in args.freqs.split(",") if x.strip()]
+    except ValueError:
+        raise BadInput(f"--freqs: cannot parse {args.freqs!r} as a comma list of numbers")
+    if not args.freqs:
+        raise BadInput("--freqs: empty list")
+    for k in args.freqs:
+        if not math.isfinite(k) or k <= 0:
+            raise BadInput(f"--freqs: frequency factor must be positive and finite, got {k}")
+    args.stages = [s.strip() for s in args.stages.split(",") if s.strip()]
+    for s in args.stages:
+        if s not in STAGES:
+            raise BadInput(f"--stages: unknown stage {s!r}; choose from {', '.join(STAGES)}")
+    return args
+
+
+def prepare_out(out):
+    out = Path(out)
+    try:
+        (out / "figures").mkdir(parents=True, exist_ok=True)
+        probe = out / ".write_test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as e:
+        raise BadInput(f"--out: cannot write to {out}: {e.strerror or e}")
+    return out
+
+
+def progress(msg):
+    print(f"[{time.strftime('%H:%M:%S')}] {msg}", flush=True)
+
+
+def main(argv=None):
+    try:
+        args = parse_args(sys.argv[1:] if argv is None else argv)
+        out = prepare_out(args.out)
+        from jaxswing.costs import COSTS
+
+        costs = COSTS if args.costs is None else [c.strip() for c in args.costs.split(",")]
+        for c in costs:
+            if c not in COSTS:
+                raise BadInput(f"--costs: unknown cost {c!r}; choose from {', '.join(COSTS)}")
+    except BadInput as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+
+    import jaxswing  # noqa: F401  (enables float64)
+    from jaxswing import stages
+
+    summary_path = out / "summary.json"
+    summary = {}
+    if summary_path.exists():
+        try:
+            summary = json.loads(summary_path.read_text())
+        except ValueError:
+            summary = {}
+    summary.update(stages.header(args.freqs, args.smoke))
+    summary["created"] = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
+    timing = summary.get("timing", {})
+    t_all = time.perf_counter()
+    for stage in args.stages:
+        t0 = time.perf_counter()
+        progress(f"stage {stage}: start")
+        if stage == "pendulum":
+            summary["pendulum"] = stages.pendulum_stage(args.freqs, costs, out, args.smoke, progress)
+        timing[stage] = round(time.perf_counter() - t0, 3)
+        progress(f"stage {stage}: done in {timing[stage]:.1f} s")
+        summary["timing"] = timing
+        _write_json(summary_path, summary)
+    timing["total"] = round(time.perf_counter() - t_all, 3)
+    summary["timing"] = timing
+    _write_json(summary_path, summary)
+    progress(f"wrote {summary_path} and {out / 'figures'}")
+    return 0
+
+
+def _write_json(path, obj):
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(obj, indent=1))
+    os.replace(tmp, path)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
