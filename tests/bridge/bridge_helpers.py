@@ -1,0 +1,49 @@
+"""Helpers shared by the hardware_bridge tests (a plain module: `conftest` is for fixtures).
+
+A unique module name, so that it cannot be confused with another test folder's conftest.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+from hardware_bridge.profile import EXAMPLES_DIR
+
+REPO = Path(__file__).resolve().parents[2]
+DISMM = EXAMPLES_DIR / "DISMM-PW_80.json"
+RMS = EXAMPLES_DIR / "RMS_90.json"
+PKK = EXAMPLES_DIR / "PKK-PW_110.json"
+EXAMPLES = (DISMM, RMS, PKK)
+
+
+def bridge_cmd(*args) -> list[str]:
+    return [sys.executable, "-m", "hardware_bridge", *map(str, args)]
+
+
+def run_bridge(*args, timeout=60, **kwargs) -> subprocess.CompletedProcess:
+    """Run the CLI in a fresh interpreter, as a user would."""
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    return subprocess.run(
+        bridge_cmd(*args),
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        cwd=REPO,
+        env=env,
+        **kwargs,
+    )
+
+
+def read_log(path) -> list[dict]:
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def example_doc(path=DISMM) -> dict:
+    return json.loads(Path(path).read_text())
