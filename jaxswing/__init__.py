@@ -10,9 +10,9 @@ jax.config.update("jax_enable_x64", True)
 
 __version__ = "0.1.0"
 
-from .costs import COSTS, exact_costs  # noqa: E402
-from .nlp import NLPResult, SolverOptions  # noqa: E402
-from .params import (  # noqa: E402
+from .costs import COSTS, exact_costs
+from .nlp import NLPResult, SolverOptions
+from .params import (
     FREQUENCY_FACTORS,
     LegParams,
     SwingTask,
@@ -20,9 +20,9 @@ from .params import (  # noqa: E402
     swing_task,
     swing_time,
 )
-from .pendulum import pendulum_vector_field  # noqa: E402
-from .simulate import RK4, Trajectory, rollout, rollout_diffrax  # noqa: E402
-from .solve import DiscreteConfig, PendulumProblem, pendulum_problem, solve_pendulum  # noqa: E402
+from .pendulum import pendulum_vector_field
+from .simulate import RK4, Trajectory, rollout, rollout_diffrax
+from .solve import DiscreteConfig, PendulumProblem, pendulum_problem, solve_pendulum
 
 __all__ = [
     "COSTS",

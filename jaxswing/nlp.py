@@ -26,7 +26,7 @@ that hits `max_iterations` first is reported with `converged=False`.
 from __future__ import annotations
 
 import dataclasses
-from typing import Callable
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
@@ -34,7 +34,7 @@ import jax.numpy as jnp
 
 @dataclasses.dataclass(frozen=True)
 class SolverOptions:
-    max_iterations: int = 100
+    max_iterations: int = 150
     tol_constraint: float = 1e-10
     tol_dual: float = 1e-7
     tol_complementarity: float = 1e-9
@@ -111,7 +111,10 @@ def solve(problem: Callable, z0, params, options: SolverOptions = SolverOptions(
     def errors(grad, jc, jh, c, h, s, y, lam, mu):
         r_dual = grad - jc.T @ y - jh.T @ lam
         # IPOPT's scaled optimality error: large multipliers inflate the dual residual.
-        scale = jnp.maximum(100.0, (jnp.sum(jnp.abs(y)) + jnp.sum(jnp.abs(lam))) / max(m_eq + m_in, 1)) / 100.0
+        scale = (
+            jnp.maximum(100.0, (jnp.sum(jnp.abs(y)) + jnp.sum(jnp.abs(lam))) / max(m_eq + m_in, 1))
+            / 100.0
+        )
         e_dual = jnp.max(jnp.abs(r_dual)) / scale
         e_primal = jnp.maximum(_amax(c), _amax(h - s))
         e_comp = _amax(s * lam - mu) / scale
@@ -141,9 +144,13 @@ def solve(problem: Callable, z0, params, options: SolverOptions = SolverOptions(
         tau = jnp.maximum(0.99, 1.0 - mu)
         a_primal = step_to_boundary(s, ds, tau)
         a_dual = step_to_boundary(lam, dlam, tau)
-        nu = jnp.maximum(nu, 1.1 * jnp.max(jnp.abs(jnp.concatenate([y + dy, lam + dlam, jnp.zeros(1)]))) + 1e-3)
+        nu = jnp.maximum(
+            nu, 1.1 * jnp.max(jnp.abs(jnp.concatenate([y + dy, lam + dlam, jnp.zeros(1)]))) + 1e-3
+        )
         phi0 = merit(f, c, h, s, mu, nu)
-        slope = grad @ dz - mu * jnp.sum(ds / s) - nu * (jnp.sum(jnp.abs(c)) + jnp.sum(jnp.abs(h - s)))
+        slope = (
+            grad @ dz - mu * jnp.sum(ds / s) - nu * (jnp.sum(jnp.abs(c)) + jnp.sum(jnp.abs(h - s)))
+        )
         # Near the optimum the merit's decrease drowns in round-off: allow for it.
         roundoff = 1e-12 * jnp.maximum(1.0, jnp.abs(phi0))
 
@@ -162,7 +169,9 @@ def solve(problem: Callable, z0, params, options: SolverOptions = SolverOptions(
         soc = -jc.T @ jnp.linalg.solve(jc @ jc.T + 1e-14 * jnp.eye(m_eq), c_trials[0])
         z_soc = z + a_primal * dz + soc
         phi_soc, s_soc, _ = trial(z_soc, s + a_primal * ds)
-        soc_ok = (phi_soc <= phi0 + 1e-4 * a_primal * slope + roundoff) & jnp.isfinite(phi_soc) & ~ok[0]
+        soc_ok = (
+            (phi_soc <= phi0 + 1e-4 * a_primal * slope + roundoff) & jnp.isfinite(phi_soc) & ~ok[0]
+        )
 
         pick = jnp.where(jnp.any(ok), jnp.argmax(ok), o.line_search_steps - 1)
         alpha = alphas[pick]
@@ -177,14 +186,27 @@ def solve(problem: Callable, z0, params, options: SolverOptions = SolverOptions(
         e_mu = errors(grad2, jc2, jh2, c2, h2, s_new, y_new, lam_new, mu)
         barrier_done = jnp.max(jnp.stack(e_mu)) <= 10.0 * mu
         mu_new = jnp.where(
-            barrier_done, jnp.maximum(o.tol_complementarity / 10.0, jnp.minimum(0.2 * mu, mu**1.5)), mu
+            barrier_done,
+            jnp.maximum(o.tol_complementarity / 10.0, jnp.minimum(0.2 * mu, mu**1.5)),
+            mu,
         )
         e_dual, e_primal, e_comp = errors(grad2, jc2, jh2, c2, h2, s_new, y_new, lam_new, 0.0)
-        done = (e_dual <= o.tol_dual) & (e_primal <= o.tol_constraint) & (e_comp <= o.tol_complementarity)
+        done = (
+            (e_dual <= o.tol_dual)
+            & (e_primal <= o.tol_constraint)
+            & (e_comp <= o.tol_complementarity)
+        )
         if o.debug:
             jax.debug.print(
                 "it {} mu {:.1e} alpha {:.2e} soc {} dual {:.2e} primal {:.2e} comp {:.2e} f {:.9e}",
-                it, mu, alpha, soc_ok, e_dual, e_primal, e_comp, d_new[0],
+                it,
+                mu,
+                alpha,
+                soc_ok,
+                e_dual,
+                e_primal,
+                e_comp,
+                d_new[0],
             )
         return z_new, s_new, y_new, lam_new, mu_new, nu, it + 1, done, d_new
 
@@ -195,10 +217,17 @@ def solve(problem: Callable, z0, params, options: SolverOptions = SolverOptions(
     s0 = jnp.maximum(d0[2], 1e-2)
     dtype = z0.dtype
     state = (
-        z0, s0, jnp.zeros(m_eq, dtype), o.mu_initial / s0, jnp.asarray(o.mu_initial, dtype),
-        jnp.asarray(1.0, dtype), jnp.asarray(0), jnp.asarray(False), d0,
+        z0,
+        s0,
+        jnp.zeros(m_eq, dtype),
+        o.mu_initial / s0,
+        jnp.asarray(o.mu_initial, dtype),
+        jnp.asarray(1.0, dtype),
+        jnp.asarray(0),
+        jnp.asarray(False),
+        d0,
     )
-    z, s, y, lam, mu, nu, it, done, d = jax.lax.while_loop(cond, body, state)
+    z, _, y, lam, _, _, it, done, d = jax.lax.while_loop(cond, body, state)
     f, c, h, grad, jc, jh = d
     return NLPResult(
         z=z,
@@ -224,5 +253,6 @@ def _inertia_shift(w, jc, floor):
     basis = q[:, m:] if m else jnp.eye(n)
     reduced = basis.T @ w @ basis
     lowest = jnp.linalg.eigvalsh(0.5 * (reduced + reduced.T))[0]
-    scale = jnp.maximum(1.0, jnp.max(jnp.abs(jnp.diag(w))))
-    return jnp.maximum(0.0, floor * scale - lowest)
+    # An absolute floor: scaling it by the largest diagonal entry would let one active bound
+    # (Σ = λ/s → ∞) shift every other direction and turn Newton into gradient descent.
+    return jnp.maximum(0.0, floor - lowest)

@@ -20,7 +20,7 @@ interpolation between the knot start times, the last value held over the last in
 from __future__ import annotations
 
 import dataclasses
-from typing import Callable
+from collections.abc import Callable
 
 import diffrax
 import jax
@@ -65,7 +65,9 @@ class Trajectory:
         return jnp.sum(0.5 * dt * (values[:, 1:] + values[:, :-1]))
 
 
-jax.tree_util.register_dataclass(Trajectory, data_fields=["t", "state", "torque_nm"], meta_fields=[])
+jax.tree_util.register_dataclass(
+    Trajectory, data_fields=["t", "state", "torque_nm"], meta_fields=[]
+)
 
 
 def _interval_torque(torque_knots, interpolation):
@@ -127,9 +129,7 @@ def rollout(
         states = jnp.concatenate([state[None], xs], axis=0)
         return x_end, (t0 + frac * dt, states, torque_at(frac))
 
-    _, (t, states, torque) = jax.lax.scan(
-        interval, initial_state, (jnp.arange(n), u_start, u_end)
-    )
+    _, (t, states, torque) = jax.lax.scan(interval, initial_state, (jnp.arange(n), u_start, u_end))
     return Trajectory(t=t, state=states, torque_nm=torque)
 
 
@@ -186,7 +186,5 @@ def rollout_diffrax(
         )
         return sol.ys[-1], (ts, sol.ys, u0 + (u1 - u0) * frac)
 
-    _, (t, states, torque) = jax.lax.scan(
-        interval, initial_state, (jnp.arange(n), u_start, u_end)
-    )
+    _, (t, states, torque) = jax.lax.scan(interval, initial_state, (jnp.arange(n), u_start, u_end))
     return Trajectory(t=t, state=states, torque_nm=torque)

@@ -77,13 +77,18 @@ def _problem(z, p, config):
     u, t = z[:-1], z[-1]
     traj = trajectory_of(u, p, config)
     peak_weight = p.cost_weights[COSTS.index("peak")]
-    objective = p.cost_weights @ surrogate_costs(u, t, traj, p.leg, p.task) + (1 - peak_weight) * t**2
+    objective = (
+        p.cost_weights @ surrogate_costs(u, t, traj, p.leg, p.task) + (1 - peak_weight) * t**2
+    )
     target = jnp.stack([jnp.asarray(p.task.thetaT_rad, float), jnp.zeros(())])
     omega = traj.state[:, 1:, 1].reshape(-1)[:-1]
     pw_rows = jnp.concatenate([u, omega])
     peak_rows = jnp.concatenate([t - u, t + u])
     inequality = jnp.concatenate(
-        [jnp.where(p.positive_work > 0.5, pw_rows, 1.0), jnp.where(peak_weight > 0.5, peak_rows, 1.0)]
+        [
+            jnp.where(p.positive_work > 0.5, pw_rows, 1.0),
+            jnp.where(peak_weight > 0.5, peak_rows, 1.0),
+        ]
     )
     return objective, traj.final_state - target, inequality
 
@@ -103,8 +108,10 @@ def initial_guess(problem: PendulumProblem, config: DiscreteConfig = DiscreteCon
     return jnp.concatenate([u, t[None]])
 
 
-@functools.lru_cache(maxsize=None)
-def batch_solver(config: DiscreteConfig = DiscreteConfig(), options: nlp.SolverOptions = nlp.SolverOptions()):
+@functools.cache
+def batch_solver(
+    config: DiscreteConfig = DiscreteConfig(), options: nlp.SolverOptions = nlp.SolverOptions()
+):
     """A jitted solver for a batch of `PendulumProblem`s (leading axis on every leaf)."""
     problem = functools.partial(_problem, config=config)
 
@@ -116,10 +123,14 @@ def batch_solver(config: DiscreteConfig = DiscreteConfig(), options: nlp.SolverO
 
 def stack_problems(problems):
     """Stack a list of problems into one batched problem."""
-    return jax.tree_util.tree_map(lambda *xs: jnp.stack([jnp.asarray(x, float) for x in xs]), *problems)
+    return jax.tree_util.tree_map(
+        lambda *xs: jnp.stack([jnp.asarray(x, float) for x in xs]), *problems
+    )
 
 
-def solve_pendulum(problems, config: DiscreteConfig = DiscreteConfig(), options=nlp.SolverOptions()):
+def solve_pendulum(
+    problems, config: DiscreteConfig = DiscreteConfig(), options=nlp.SolverOptions()
+):
     """Solve a list of problems in one compiled, vmapped call.
 
     **Returns:** a list of dicts with the knot torques, exact costs, end-state errors and the
@@ -131,7 +142,7 @@ def solve_pendulum(problems, config: DiscreteConfig = DiscreteConfig(), options=
     res = jax.device_get(res)
     out = []
     for i in range(len(problems)):
-        d = jax.tree_util.tree_map(lambda x: x[i], diag)
+        d = jax.tree_util.tree_map(lambda x, i=i: x[i], diag)
         out.append(
             {
                 "torque_nm": np.asarray(res.z[i, :-1]),
@@ -149,7 +160,7 @@ def solve_pendulum(problems, config: DiscreteConfig = DiscreteConfig(), options=
     return out
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _diagnostics(config: DiscreteConfig):
     def one(u, p):
         traj = trajectory_of(u, p, config)

@@ -8,7 +8,7 @@ import math
 import numpy as np
 
 from . import __version__
-from .costs import COSTS, REGULARISATION, SMOOTHING
+from .costs import REGULARISATION, SMOOTHING
 from .nlp import SolverOptions
 from .params import LegParams, natural_frequency, swing_task
 from .plots import torque_vs_angle
@@ -79,11 +79,17 @@ def pendulum_stage(freqs, costs, out, smoke, progress):
     bad = [e for e in entries if not e["converged"]]
     progress(f"pendulum: {len(entries) - len(bad)}/{len(entries)} converged")
     for e in bad:
-        progress(f"  NOT converged: {e['cost']} {'PW' if e['positive_work'] else 'general'} {_pct(e['freq_factor'])}")
+        progress(
+            f"  NOT converged: {e['cost']} {'PW' if e['positive_work'] else 'general'} {_pct(e['freq_factor'])}"
+        )
     for cost in costs:
         for pw in (False, True):
             curves = [
-                (_pct(e["freq_factor"]) + ("" if e["converged"] else " (not converged)"), e["angle_deg"], e["torque_nm"])
+                (
+                    _pct(e["freq_factor"]) + ("" if e["converged"] else " (not converged)"),
+                    e["angle_deg"],
+                    e["torque_nm"],
+                )
                 for e in entries
                 if e["cost"] == cost and e["positive_work"] == pw
             ]

@@ -28,11 +28,17 @@ class BadInput(Exception):
 def parse_args(argv):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[1])
     p.add_argument("--out", default="results", help="output folder (default: results)")
-    p.add_argument("--freqs", default="0.8,0.9,1.1,1.2", help="frequency factors of NF, comma list")
+    p.add_argument(
+        "--freqs",
+        default=None,
+        help="frequency factors of NF, comma list (default 0.8,0.9,1.1,1.2; smoke 0.8,1.2)",
+    )
     p.add_argument("--stages", default=",".join(STAGES), help=f"comma list of {', '.join(STAGES)}")
     p.add_argument("--costs", default=None, help="pendulum costs, comma list (default: all six)")
     p.add_argument("--smoke", action="store_true", help="tiny and fast, for tests")
     args = p.parse_args(argv)
+    if args.freqs is None:
+        args.freqs = "0.8,1.2" if args.smoke else "0.8,0.9,1.1,1.2"
     try:
         args.freqs = [float(x) for x in args.freqs.split(",") if x.strip()]
     except ValueError:
@@ -90,14 +96,16 @@ def main(argv=None):
         except ValueError:
             summary = {}
     summary.update(stages.header(args.freqs, args.smoke))
-    summary["created"] = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
+    summary["created"] = datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
     timing = summary.get("timing", {})
     t_all = time.perf_counter()
     for stage in args.stages:
         t0 = time.perf_counter()
         progress(f"stage {stage}: start")
         if stage == "pendulum":
-            summary["pendulum"] = stages.pendulum_stage(args.freqs, costs, out, args.smoke, progress)
+            summary["pendulum"] = stages.pendulum_stage(
+                args.freqs, costs, out, args.smoke, progress
+            )
         timing[stage] = round(time.perf_counter() - t0, 3)
         progress(f"stage {stage}: done in {timing[stage]:.1f} s")
         summary["timing"] = timing

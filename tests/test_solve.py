@@ -1,0 +1,90 @@
+"""The constrained optimiser: analytic limit, independent solver, constraints, batching."""
+
+import numpy as np
+import pytest
+import scipy.linalg
+from casadi_reference import solve_min_rms
+
+from jaxswing.nlp import SolverOptions
+from jaxswing.params import FREQUENCY_FACTORS as DEFAULT_FREQS
+from jaxswing.params import LegParams, swing_task
+from jaxswing.solve import DiscreteConfig, pendulum_problem, solve_pendulum
+
+
+def closed_form_min_effort(k, n=20, leg=LegParams()):
+    """Minimum Σu² steering the linearised pendulum, exact ZOH discretisation.
+
+    x_{j+1} = Φ x_j + Γ u_j, so x_N = Φ^N x_0 + G u with G = [Φ^{N-1}Γ … Γ]; the minimum-norm
+    u reaching x_T is Gᵀ W⁻¹ (x_T − Φ^N x_0), W = G Gᵀ the discrete controllability Gramian.
+    """
+    task = swing_task(k, leg)
+    dt = float(task.swing_time_s) / n
+    a = np.array([[0.0, 1.0], [-leg.g_m_s2 / leg.length_m, 0.0]])
+    b = np.array([[0.0], [1.0 / leg.inertia_kg_m2]])
+    m = scipy.linalg.expm(np.block([[a, b], [np.zeros((1, 3))]]) * dt)
+    phi, gamma = m[:2, :2], m[:2, 2:]
+    g = np.hstack([np.linalg.matrix_power(phi, n - 1 - j) @ gamma for j in range(n)])
+    x0 = np.array([task.theta0_rad, 0.0])
+    xt = np.array([task.thetaT_rad, 0.0])
+    gramian = g @ g.T
+    return g.T @ np.linalg.solve(gramian, xt - np.linalg.matrix_power(phi, n) @ x0)
+
+
+def test_small_angle_limit_matches_gramian_closed_form():
+    freqs = (0.8, 1.0, 1.2)
+    config = DiscreteConfig(linearised=True)
+    results = solve_pendulum([pendulum_problem("rms", False, k) for k in freqs], config)
+    for k, r in zip(freqs, results):
+        assert r["converged"]
+        u_star = closed_form_min_effort(k)
+        np.testing.assert_allclose(
+            r["torque_nm"], u_star, rtol=0, atol=1e-6 * np.max(np.abs(u_star))
+        )
+
+
+@pytest.mark.parametrize("positive_work", [False, True])
+@pytest.mark.parametrize("k", DEFAULT_FREQS)
+def test_agrees_with_casadi_ipopt(rms_solutions, k, positive_work):
+    ours = rms_solutions[(positive_work, k)]
+    ref = solve_min_rms(k, positive_work)
+    assert ref["success"] and ours["converged"]
+    assert abs(ours["costs"]["rms"] / ref["rms_torque_nm"] - 1) < 1e-3
+    # Much tighter in practice; this documents how far the two actually are.
+    assert abs(ours["costs"]["rms"] / ref["rms_torque_nm"] - 1) < 1e-7
+
+
+@pytest.mark.parametrize("positive_work", [False, True])
+@pytest.mark.parametrize("k", DEFAULT_FREQS)
+def test_constraints_met(rms_solutions, k, positive_work):
+    r = rms_solutions[(positive_work, k)]
+    assert abs(r["terminal_angle_error_rad"]) < 1e-6
+    assert abs(r["terminal_velocity_rad_s"]) < 1e-5
+    assert r["max_violation"] < 1e-6
+    if positive_work:
+        assert r["min_power_w"] >= -1e-9
+        assert np.all(r["torque_nm"] >= -1e-9)
+
+
+def test_positive_work_changes_the_answer(rms_solutions):
+    """The general optimum brakes (negative power); the PW optimum costs more."""
+    for k in DEFAULT_FREQS:
+        general, pw = rms_solutions[(False, k)], rms_solutions[(True, k)]
+        assert general["min_power_w"] < -0.1
+        assert pw["costs"]["rms"] > general["costs"]["rms"]
+
+
+def test_batch_equals_one_by_one():
+    problems = [pendulum_problem("peak", True, 0.9), pendulum_problem("jerk", False, 1.1)]
+    batch = solve_pendulum(problems)
+    for p, b in zip(problems, batch):
+        (alone,) = solve_pendulum([p])
+        np.testing.assert_allclose(b["torque_nm"], alone["torque_nm"], rtol=0, atol=1e-9)
+        assert b["iterations"] == alone["iterations"]
+
+
+def test_unconverged_problem_is_flagged():
+    (r,) = solve_pendulum(
+        [pendulum_problem("rms", True, 0.8)], options=SolverOptions(max_iterations=3)
+    )
+    assert not r["converged"]
+    assert r["iterations"] == 3

@@ -1,0 +1,91 @@
+"""The main job, run as a user runs it."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SCRIPT = ROOT / "sweeps" / "freq_weight.py"
+
+PENDULUM_FIELDS = {
+    "cost",
+    "positive_work",
+    "freq_factor",
+    "freq_hz",
+    "swing_time_s",
+    "time_s",
+    "torque_nm",
+    "angle_deg",
+    "rms_torque_nm",
+    "peak_torque_nm",
+    "cost_value",
+    "terminal_angle_error_deg",
+    "terminal_velocity_deg_s",
+    "converged",
+    "iterations",
+}
+
+
+def run(*args):
+    return subprocess.run(
+        [sys.executable, str(SCRIPT), *args], capture_output=True, text=True, cwd=ROOT, timeout=600
+    )
+
+
+@pytest.fixture(scope="module")
+def smoke(tmp_path_factory):
+    out = tmp_path_factory.mktemp("smoke")
+    proc = run("--smoke", "--out", str(out), "--stages", "pendulum")
+    assert proc.returncode == 0, proc.stderr
+    return out, json.loads((out / "summary.json").read_text())
+
+
+def test_smoke_summary_has_every_field(smoke):
+    _, summary = smoke
+    assert summary["schema"] == "jaxswing.summary/1"
+    assert 1.6 < summary["natural_frequency_hz"] < 1.7
+    assert summary["config"]["leg"]["mass_kg"] == pytest.approx(12.88)
+    entries = summary["pendulum"]
+    assert len(entries) == 6 * 2 * 2  # costs × work modes × smoke frequencies
+    for e in entries:
+        assert PENDULUM_FIELDS <= set(e)
+        assert len(e["torque_nm"]) == len(e["angle_deg"]) == len(e["time_s"]) == 20
+        assert e["angle_deg"][0] == pytest.approx(-20.0)
+    assert all(e["converged"] for e in entries if e["cost"] in ("rms", "peak"))
+    assert "pendulum" in summary["timing"] and "total" in summary["timing"]
+
+
+def test_smoke_writes_figures(smoke):
+    out, _ = smoke
+    for cost in ("rms", "peak", "energy", "jerk", "momentum", "impulse"):
+        for suffix in ("", "_pw"):
+            f = out / "figures" / f"pendulum_{cost}{suffix}.png"
+            assert f.stat().st_size > 5000
+
+
+@pytest.mark.parametrize(
+    "args, word",
+    [
+        (["--freqs", "-0.8"], "--freqs"),
+        (["--freqs", "0"], "--freqs"),
+        (["--freqs", "0.8,abc"], "--freqs"),
+        (["--stages", "pendulum,nope"], "--stages"),
+        (["--costs", "rms,beauty"], "--costs"),
+    ],
+)
+def test_bad_input_is_one_line_and_status_2(tmp_path, args, word):
+    proc = run("--out", str(tmp_path), *args)
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and word in lines[0] and "Traceback" not in proc.stderr
+
+
+def test_unwritable_out_dir(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    proc = run("--out", str(blocker / "sub"), "--smoke")
+    assert proc.returncode == 2
+    assert len(proc.stderr.strip().splitlines()) == 1 and "--out" in proc.stderr
