@@ -132,9 +132,12 @@ def solve(problem: Callable, z0, params, options: SolverOptions = SolverOptions(
         w = hess_lagrangian(z, y, lam) + jh.T @ (sigma[:, None] * jh)
         w = w + _inertia_shift(w, jc, o.inertia_floor) * jnp.eye(n)
         rhs = -grad + jc.T @ y + jh.T @ (mu / s - sigma * (h - s))
-        kkt = jnp.block([[w, jc.T], [jc, -1e-14 * jnp.eye(m_eq)]])
-        sol = jnp.linalg.solve(kkt, jnp.concatenate([rhs, -c]))
-        dz, dy = sol[:n], -sol[n:]
+        if m_eq:
+            kkt = jnp.block([[w, jc.T], [jc, -1e-14 * jnp.eye(m_eq)]])
+            sol = jnp.linalg.solve(kkt, jnp.concatenate([rhs, -c]))
+            dz, dy = sol[:n], -sol[n:]
+        else:
+            dz, dy = jnp.linalg.solve(w, rhs), jnp.zeros(0, z.dtype)
         ds = jh @ dz + (h - s)
         dlam = mu / s - lam - sigma * ds
         # A step cap: far from the solution a nearly flat cost can ask for huge steps.
@@ -166,8 +169,9 @@ def solve(problem: Callable, z0, params, options: SolverOptions = SolverOptions(
         ok = (phis <= phi0 + 1e-4 * alphas * slope + roundoff) & jnp.isfinite(phis)
         # Second-order correction of the full step: pull the equalities back onto c = 0
         # (avoids the Maratos effect at the curved terminal constraints).
-        soc = -jc.T @ jnp.linalg.solve(jc @ jc.T + 1e-14 * jnp.eye(m_eq), c_trials[0])
-        z_soc = z + a_primal * dz + soc
+        z_soc = z + a_primal * dz
+        if m_eq:
+            z_soc = z_soc - jc.T @ jnp.linalg.solve(jc @ jc.T + 1e-14 * jnp.eye(m_eq), c_trials[0])
         phi_soc, s_soc, _ = trial(z_soc, s + a_primal * ds)
         soc_ok = (
             (phi_soc <= phi0 + 1e-4 * a_primal * slope + roundoff) & jnp.isfinite(phi_soc) & ~ok[0]
