@@ -176,7 +176,7 @@ def rollout_diffrax(
             diffrax.ODETerm(field),
             solver,
             t0,
-            t0 + dt,
+            ts[-1],  # not t0 + dt: the save times must lie within [t0, t1] to the last bit
             dt0,
             state,
             args=(t0, u0, u1),
