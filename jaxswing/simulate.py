@@ -176,11 +176,13 @@ def rollout_diffrax(
             diffrax.ODETerm(field),
             solver,
             t0,
-            ts[-1],  # not t0 + dt: the save times must lie within [t0, t1] to the last bit
+            ts[-1],
             dt0,
             state,
             args=(t0, u0, u1),
-            saveat=diffrax.SaveAt(ts=ts),
+            # Interior save times only, plus t0 and t1: computed end points can miss the
+            # solve's interval by a rounding unit under jit, which diffrax rejects.
+            saveat=diffrax.SaveAt(t0=True, ts=ts[1:-1], t1=True),
             stepsize_controller=controller,
             max_steps=max_steps,
         )
