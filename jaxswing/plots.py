@@ -23,3 +23,37 @@ def torque_vs_angle(curves, title, path):
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+def tradeoff(series, path):
+    """RMS τ_b against motor effort across weights: `series` is (label, effort, rms_bio, w)."""
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for label, effort, rms_bio, weights in series:
+        ax.plot(effort, rms_bio, marker="o", label=label)
+        for x, y, w in zip(effort, rms_bio, weights):
+            ax.annotate(f"{w:g}", (x, y), fontsize=6, textcoords="offset points", xytext=(3, 3))
+    ax.set_xscale("symlog", linthresh=10.0)
+    ax.set_xlabel("motor effort τ_mᵀτ_m/Δt (N²·m²/s)")
+    ax.set_ylabel("RMS biological torque (N·m)")
+    ax.set_title("Eq. 3 trade-off across weights w (labels)")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def muscle_swing(t_s, curves, title, path):
+    """Muscle states over a swing: `curves` maps a panel name to [(label, values)]."""
+    fig, axes = plt.subplots(len(curves), 1, figsize=(6, 2.0 * len(curves)), sharex=True)
+    for ax, (panel, lines) in zip(np.atleast_1d(axes), curves.items()):
+        for label, values in lines:
+            ax.plot(t_s, values, label=label)
+        ax.set_ylabel(panel, fontsize=8)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, ncol=2)
+    np.atleast_1d(axes)[-1].set_xlabel("time (s)")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

@@ -11,7 +11,7 @@ from . import __version__
 from .costs import REGULARISATION, SMOOTHING
 from .nlp import SolverOptions
 from .params import LegParams, natural_frequency, swing_task
-from .plots import torque_vs_angle
+from .plots import muscle_swing, torque_vs_angle, tradeoff
 from .solve import DiscreteConfig, pendulum_problem, solve_pendulum
 
 SMOKE_CONFIG = DiscreteConfig(substeps=10)
@@ -97,3 +97,138 @@ def pendulum_stage(freqs, costs, out, smoke, progress):
             title = f"Pendulum optimum, cost {cost}, {'positive work' if pw else 'general work'}"
             torque_vs_angle(curves, title, out / "figures" / name)
     return entries
+
+
+SMOKE_WEIGHTS = (0.99, 0.995)
+
+
+def calibration_stage(freqs, progress):
+    """Calibrated PID gains per frequency: (models batched over freqs, summary entries)."""
+    from .leg import calibrate
+
+    progress(f"calibration: PID gains for {len(freqs)} frequencies (compile included)")
+    models, rep = calibrate(list(freqs))
+    entries = []
+    for i, k in enumerate(freqs):
+        entries.append(
+            {
+                "freq_factor": k,
+                "swing_time_s": float(rep.swing_time_s[i]),
+                "controller": "reference-tracking"
+                if rep.reference_tracking[i] > 0.5
+                else "setpoint",
+                "kp": float(rep.kp[i]),
+                "ki": float(rep.ki[i]),
+                "kd": float(rep.kd[i]),
+                "arrival_time_s": float(rep.swing.arrival_time_s[i]),
+                "timing_error_s": float(rep.swing.timing_error_s[i]),
+                "timing_error_pct": 100.0 * float(rep.swing.timing_error_frac[i]),
+                "theta_end_deg": float(rep.swing.theta_end_deg[i]),
+                "end_velocity_rad_s": float(rep.swing.omega_end_rad_s[i]),
+                "rms_bio_torque_unassisted_nm": float(rep.swing.rms_bio_torque_nm[i]),
+                "meets_timing": bool(rep.meets_timing[i]),
+            }
+        )
+    bad = [e["freq_factor"] for e in entries if not e["meets_timing"]]
+    if bad:
+        progress(f"  calibration does NOT meet the timing at {bad}")
+    return models, entries
+
+
+def muscle_stage(freqs, out, smoke, progress):
+    """Calibration, then eq. 3 over weights × work modes × frequencies in one call."""
+    import jax
+
+    from .assist import DEFAULT_W, WEIGHTS, assisted_swing, solve_eq3
+    from .leg import muscle_states
+
+    models, calibration = calibration_stage(freqs, progress)
+    weights = sorted(set(SMOKE_WEIGHTS if smoke else WEIGHTS) | {DEFAULT_W})
+    cases = [(w, pw, i) for w in weights for pw in (False, True) for i in range(len(freqs))]
+    per = [jax.tree_util.tree_map(lambda x, i=i: x[i], models) for _, _, i in cases]
+    progress(f"muscle: solving {len(cases)} eq. 3 problems in one batch (compile included)")
+    results = solve_eq3(per, [w for w, _, _ in cases], [pw for _, pw, _ in cases])
+    entries = []
+    for (w, pw, i), r in zip(cases, results):
+        entries.append(
+            {
+                "w": w,
+                "positive_work": pw,
+                "freq_factor": freqs[i],
+                "time_s": r["time_s"].tolist(),
+                "torque_nm": r["torque_nm"].tolist(),
+                "angle_deg": np.degrees(r["angle_rad"]).tolist(),
+                "rms_bio_torque_nm": r["rms_bio_torque_nm"],
+                "rms_bio_torque_unassisted_nm": r["rms_bio_torque_unassisted_nm"],
+                "pr": r["pr"],
+                "motor_effort": r["motor_effort"],
+                "timing_error_s": r["timing_error_s"],
+                "theta_end_deg": r["theta_end_deg"],
+                "end_velocity_rad_s": r["omega_end_rad_s"],
+                "min_power_w": r["min_power_w"],
+                "converged": r["converged"],
+                "iterations": r["iterations"],
+            }
+        )
+    bad = [e for e in entries if not e["converged"]]
+    progress(f"muscle: {len(entries) - len(bad)}/{len(entries)} converged")
+    for e in bad:
+        progress(
+            f"  NOT converged: w={e['w']} {'PW' if e['positive_work'] else 'general'} {_pct(e['freq_factor'])}"
+        )
+    figures = out / "figures"
+    for pw in (False, True):
+        curves = [
+            (
+                _pct(e["freq_factor"]) + ("" if e["converged"] else " (not converged)"),
+                e["angle_deg"],
+                e["torque_nm"],
+            )
+            for e in entries
+            if e["w"] == DEFAULT_W and e["positive_work"] == pw
+        ]
+        torque_vs_angle(
+            curves,
+            f"DISMM: eq. 3 optimum, w = {DEFAULT_W}, {'positive work' if pw else 'general work'}",
+            figures / f"dismm_discrete{'_pw' if pw else ''}.png",
+        )
+    series = []
+    for i, k in enumerate(freqs):
+        for pw in (False, True):
+            sel = [e for e in entries if e["freq_factor"] == k and e["positive_work"] == pw]
+            series.append(
+                (
+                    f"{_pct(k)}{' PW' if pw else ''}",
+                    [e["motor_effort"] for e in sel],
+                    [e["rms_bio_torque_nm"] for e in sel],
+                    [e["w"] for e in sel],
+                )
+            )
+    tradeoff(series, figures / "eq3_tradeoff.png")
+    # One assisted and one unassisted swing, muscle by muscle (first frequency, default w).
+    e = next(e for e in entries if e["w"] == DEFAULT_W and not e["positive_work"])
+    model = per[entries.index(e)]
+    curves = {"activation": [], "fibre length (l/l_opt)": [], "tendon force (N)": [], "θ (deg)": []}
+    t = None
+    for label, u in (("unassisted", np.zeros(20)), ("assisted", np.asarray(e["torque_nm"]))):
+        traj = assisted_swing(model, jax.numpy.asarray(u))
+        ms = muscle_states(traj, model)
+        t = np.asarray(traj.t).ravel()
+        for j, name in enumerate(("RF", "BF")):
+            curves["activation"].append(
+                (f"{name} {label}", np.asarray(ms.activation[..., j]).ravel())
+            )
+            curves["fibre length (l/l_opt)"].append(
+                (f"{name} {label}", np.asarray(ms.fiber_length_norm[..., j]).ravel())
+            )
+            curves["tendon force (N)"].append(
+                (f"{name} {label}", np.asarray(ms.force_n[..., j]).ravel())
+            )
+        curves["θ (deg)"].append((label, np.degrees(np.asarray(traj.state[..., 0])).ravel()))
+    muscle_swing(
+        t,
+        curves,
+        f"Muscle states, {_pct(e['freq_factor'])}, w = {DEFAULT_W}",
+        figures / "muscle_states.png",
+    )
+    return calibration, entries

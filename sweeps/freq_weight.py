@@ -17,7 +17,7 @@ import sys
 import time
 from pathlib import Path
 
-STAGES = ("pendulum",)
+STAGES = ("pendulum", "muscle")
 SCHEMA = "jaxswing.summary/1"
 
 
@@ -106,6 +106,9 @@ def main(argv=None):
             summary["pendulum"] = stages.pendulum_stage(
                 args.freqs, costs, out, args.smoke, progress
             )
+        elif stage == "muscle":
+            calibration, discrete = stages.muscle_stage(args.freqs, out, args.smoke, progress)
+            summary["calibration"], summary["muscle_discrete"] = calibration, discrete
         timing[stage] = round(time.perf_counter() - t0, 3)
         progress(f"stage {stage}: done in {timing[stage]:.1f} s")
         summary["timing"] = timing

@@ -89,3 +89,56 @@ def test_unwritable_out_dir(tmp_path):
     proc = run("--out", str(blocker / "sub"), "--smoke")
     assert proc.returncode == 2
     assert len(proc.stderr.strip().splitlines()) == 1 and "--out" in proc.stderr
+
+
+MUSCLE_FIELDS = {
+    "w",
+    "positive_work",
+    "freq_factor",
+    "time_s",
+    "torque_nm",
+    "angle_deg",
+    "rms_bio_torque_nm",
+    "rms_bio_torque_unassisted_nm",
+    "pr",
+    "motor_effort",
+    "timing_error_s",
+    "converged",
+    "iterations",
+}
+CALIBRATION_FIELDS = {
+    "freq_factor",
+    "kp",
+    "ki",
+    "kd",
+    "timing_error_s",
+    "timing_error_pct",
+    "end_velocity_rad_s",
+    "rms_bio_torque_unassisted_nm",
+}
+
+
+def test_smoke_muscle_stage_on_its_own(tmp_path):
+    proc = run("--smoke", "--out", str(tmp_path), "--stages", "muscle")
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert "pendulum" not in summary  # the stage ran on its own
+    assert len(summary["calibration"]) == 2
+    for e in summary["calibration"]:
+        assert CALIBRATION_FIELDS <= set(e)
+        assert abs(e["timing_error_pct"]) < 3.0
+    entries = summary["muscle_discrete"]
+    assert len(entries) == 2 * 2 * 2  # weights × work modes × smoke frequencies
+    for e in entries:
+        assert MUSCLE_FIELDS <= set(e)
+        assert len(e["torque_nm"]) == 20 and e["converged"]
+        assert e["pr"] == pytest.approx(
+            e["rms_bio_torque_nm"] / e["rms_bio_torque_unassisted_nm"] - 1.0
+        )
+    for name in (
+        "dismm_discrete.png",
+        "dismm_discrete_pw.png",
+        "eq3_tradeoff.png",
+        "muscle_states.png",
+    ):
+        assert (tmp_path / "figures" / name).stat().st_size > 5000

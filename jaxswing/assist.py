@@ -1,0 +1,197 @@
+"""Eq. 3: discrete motor-torque optimisation on the muscle-driven leg (DISMM), batched.
+
+    min over τ_m (N knots)   w·∫τ_b² dt + (1 − w)·τ_mᵀτ_m/Δt
+
+exactly as the paper writes it, in SI units (N²m²s and N²m²/s). For equal torques the motor
+term is (N/T)² ≈ 1000 times the biological one, so the informative weights lie close to 1:
+the default grid is w ∈ {0.9, 0.99, 0.995, 0.999, 0.9995, 0.9999}. The default weight used
+downstream is `DEFAULT_W` = 0.995: there the optimal motor torques peak at 3–6 N·m, the scale
+of the pendulum optima and well inside the motor's range, and the reductions in RMS τ_b are
+of the paper's order (Table 1); above it the optimiser trades ever more motor effort for
+biological torque (see the trade-off figure). The solver minimises the same function divided by the unassisted
+∫τ_b² dt of the same leg (a positive constant per problem: the optimum and the meaning of w
+are unchanged).
+
+The motor torque acts only while the leg moves forward, as on the hardware (torque only in
+FORWARD): the applied torque is τ_m·g(ω) with the forward gate of `jaxswing.families`.
+Positive work τ·ω ≥ 0 is then τ_m ≥ 0 (a bound), since the gate is 0 whenever ω ≤ 0.
+
+The swing must remain a swing: θ(T) ≥ θT − `SWING_MARGIN_DEG` is a constraint of every
+problem, and every solution carries its timing and end state.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import nlp
+from .families import forward_gate
+from .leg import (
+    DEFAULT_SUBSTEPS,
+    OMEGA,
+    MuscleLeg,
+    bio_torque_of,
+    initial_state,
+    leg_vector_field,
+    swing_report,
+)
+from .params import N_KNOTS, _pytree
+from .simulate import rollout
+
+WEIGHTS = (0.9, 0.99, 0.995, 0.999, 0.9995, 0.9999)
+DEFAULT_W = 0.995
+SWING_MARGIN_DEG = 1.0
+
+
+def assisted_vector_field(t, state, motor_torque_nm, model: MuscleLeg):
+    """The muscle leg with the motor torque applied on the forward swing only."""
+    return leg_vector_field(t, state, motor_torque_nm * forward_gate(state[OMEGA]), model)
+
+
+def assisted_swing(model: MuscleLeg, motor_torque_knots, substeps: int = DEFAULT_SUBSTEPS):
+    """One swing from rest at θ0 under ZOH knot motor torques (gated by the forward gate)."""
+    T = model.controller.swing_time_s
+    return rollout(
+        assisted_vector_field, initial_state(model), motor_torque_knots, T, model, substeps
+    )
+
+
+def eq3_terms(model: MuscleLeg, motor_torque_knots, substeps: int = DEFAULT_SUBSTEPS):
+    """(∫τ_b² dt [N²m²s], τ_mᵀτ_m/Δt [N²m²/s]) of one assisted swing."""
+    traj = assisted_swing(model, motor_torque_knots, substeps)
+    tau_b = bio_torque_of(traj, model)
+    dt = model.controller.swing_time_s / motor_torque_knots.shape[0]
+    return traj.integral(tau_b**2), motor_torque_knots @ motor_torque_knots / dt
+
+
+def eq3_cost(model: MuscleLeg, w, motor_torque_knots, substeps: int = DEFAULT_SUBSTEPS):
+    """Eq. 3 as written: w·∫τ_b² dt + (1 − w)·τ_mᵀτ_m/Δt."""
+    bio, motor = eq3_terms(model, motor_torque_knots, substeps)
+    return w * bio + (1.0 - w) * motor
+
+
+@_pytree
+class Eq3Problem:
+    """One eq. 3 problem: a calibrated leg, a weight, a work mode and the cost scale."""
+
+    model: MuscleLeg
+    w: float
+    positive_work: float
+    scale: float  # unassisted ∫τ_b² dt
+
+
+def _problem(z, p: Eq3Problem, substeps):
+    traj = assisted_swing(p.model, z, substeps)
+    tau_b = bio_torque_of(traj, p.model)
+    dt = p.model.controller.swing_time_s / z.shape[0]
+    objective = (p.w * traj.integral(tau_b**2) + (1 - p.w) * (z @ z) / dt) / p.scale
+    theta_end = traj.final_state[0]
+    swing = theta_end - (p.model.controller.thetaT_rad - math.radians(SWING_MARGIN_DEG))
+    inequality = jnp.concatenate([jnp.where(p.positive_work > 0.5, z, 1.0), swing[None]])
+    return objective, jnp.zeros(0), inequality
+
+
+@functools.cache
+def batch_solver(
+    substeps: int = DEFAULT_SUBSTEPS, n_knots: int = N_KNOTS, options=nlp.SolverOptions()
+):
+    """A jitted, vmapped eq. 3 solver over a batch of `Eq3Problem`s."""
+    problem = functools.partial(_problem, substeps=substeps)
+
+    def one(p):
+        z0 = jnp.full(n_knots, 0.5)  # strictly inside τ ≥ 0, small enough to keep the swing
+        return nlp.solve(problem, z0, p, options)
+
+    return jax.jit(jax.vmap(one))
+
+
+@functools.cache
+def _unassisted_scale(substeps, n_knots):
+    return jax.jit(jax.vmap(lambda m: eq3_terms(m, jnp.zeros(n_knots), substeps)[0]))
+
+
+@functools.cache
+def _diagnostics(substeps):
+    def one(model, u):
+        traj = assisted_swing(model, u, substeps)
+        tau_b = bio_torque_of(traj, model)
+        T = model.controller.swing_time_s
+        dt = T / u.shape[0]
+        unassisted = swing_report(model, jnp.zeros_like(u), substeps=substeps)
+        assisted = _report_with_gate(model, u, substeps)
+        return {
+            "time_s": traj.t[:, 0],
+            "angle_rad": traj.state[:, 0, 0],
+            "rms_bio_torque_nm": jnp.sqrt(traj.integral(tau_b**2) / T),
+            "rms_bio_torque_unassisted_nm": unassisted.rms_bio_torque_nm,
+            "bio_integral": traj.integral(tau_b**2),
+            "motor_effort": u @ u / dt,
+            "timing_error_s": assisted.timing_error_s,
+            "theta_end_deg": jnp.degrees(traj.final_state[0]),
+            "omega_end_rad_s": traj.final_state[1],
+            "min_power_w": jnp.min(
+                traj.torque_nm * forward_gate(traj.state[..., OMEGA]) * traj.state[..., OMEGA]
+            ),
+        }
+
+    return jax.jit(jax.vmap(one))
+
+
+def _report_with_gate(model, u, substeps):
+    """`leg.swing_report` of the assisted swing (the gate is part of the applied torque)."""
+    return swing_report(model, u, substeps=substeps, vector_field=assisted_vector_field)
+
+
+def stack(trees):
+    return jax.tree_util.tree_map(
+        lambda *xs: jnp.stack([jnp.asarray(x, float) for x in xs]), *trees
+    )
+
+
+def solve_eq3(
+    models, weights, positive_work, substeps: int = DEFAULT_SUBSTEPS, options=nlp.SolverOptions()
+):
+    """Solve eq. 3 for lists of (calibrated model, w, positive_work) in one compiled call.
+
+    **Returns:** a list of dicts (torques, RMS τ_b assisted and unassisted, PR, motor
+    effort, timing error, end state, convergence report), in order.
+    """
+    batch_models = stack(models)
+    scale = _unassisted_scale(substeps, N_KNOTS)(batch_models)
+    problems = Eq3Problem(
+        model=batch_models,
+        w=jnp.asarray(weights, float),
+        positive_work=jnp.asarray(positive_work, float),
+        scale=scale,
+    )
+    res = batch_solver(substeps, N_KNOTS, options)(problems)
+    diag = jax.device_get(_diagnostics(substeps)(batch_models, res.z))
+    res = jax.device_get(res)
+    out = []
+    for i in range(len(models)):
+        d = {k: np.asarray(v[i]) for k, v in diag.items()}
+        rms, rms0 = float(d["rms_bio_torque_nm"]), float(d["rms_bio_torque_unassisted_nm"])
+        out.append(
+            {
+                "torque_nm": np.asarray(res.z[i]),
+                "time_s": d["time_s"],
+                "angle_rad": d["angle_rad"],
+                "rms_bio_torque_nm": rms,
+                "rms_bio_torque_unassisted_nm": rms0,
+                "pr": (rms - rms0) / rms0,
+                "motor_effort": float(d["motor_effort"]),
+                "timing_error_s": float(d["timing_error_s"]),
+                "theta_end_deg": float(d["theta_end_deg"]),
+                "omega_end_rad_s": float(d["omega_end_rad_s"]),
+                "min_power_w": float(d["min_power_w"]),
+                "iterations": int(res.iterations[i]),
+                "max_violation": float(res.max_violation[i]),
+                "converged": bool(res.converged[i]),
+            }
+        )
+    return out
