@@ -17,7 +17,7 @@ import sys
 import time
 from pathlib import Path
 
-STAGES = ("pendulum", "muscle")
+STAGES = ("pendulum", "muscle", "profiles")
 SCHEMA = "jaxswing.summary/1"
 
 
@@ -109,6 +109,11 @@ def main(argv=None):
         elif stage == "muscle":
             calibration, discrete = stages.muscle_stage(args.freqs, out, args.smoke, progress)
             summary["calibration"], summary["muscle_discrete"] = calibration, discrete
+        elif stage == "profiles":
+            from jaxswing import profiles
+
+            summary["profiles"] = profiles.run(args.freqs, out, args.smoke, progress, summary)
+            profiles.write_report(summary, out)
         timing[stage] = round(time.perf_counter() - t0, 3)
         progress(f"stage {stage}: done in {timing[stage]:.1f} s")
         summary["timing"] = timing

@@ -5,6 +5,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -38,7 +39,7 @@ def run(*args):
 @pytest.fixture(scope="module")
 def smoke(tmp_path_factory):
     out = tmp_path_factory.mktemp("smoke")
-    proc = run("--smoke", "--out", str(out), "--stages", "pendulum")
+    proc = run("--smoke", "--out", str(out))  # every stage
     assert proc.returncode == 0, proc.stderr
     return out, json.loads((out / "summary.json").read_text())
 
@@ -55,7 +56,7 @@ def test_smoke_summary_has_every_field(smoke):
         assert len(e["torque_nm"]) == len(e["angle_deg"]) == len(e["time_s"]) == 20
         assert e["angle_deg"][0] == pytest.approx(-20.0)
     assert all(e["converged"] for e in entries if e["cost"] in ("rms", "peak"))
-    assert "pendulum" in summary["timing"] and "total" in summary["timing"]
+    assert {"pendulum", "muscle", "profiles", "total"} <= set(summary["timing"])
 
 
 def test_smoke_writes_figures(smoke):
@@ -142,3 +143,46 @@ def test_smoke_muscle_stage_on_its_own(tmp_path):
         "muscle_states.png",
     ):
         assert (tmp_path / "figures" / name).stat().st_size > 5000
+
+
+PROFILE_FIELDS = {
+    "name",
+    "family",
+    "positive_work",
+    "freq_factor",
+    "params",
+    "fit_rmse_nm",
+    "pr",
+    "pr_ci95",
+    "p_value",
+    "file",
+}
+
+
+def test_smoke_profiles_exported_and_tabulated(smoke):
+    from hardware_bridge.profile import evaluate_profile, load_profile
+    from jaxswing.export import jax_evaluate
+
+    out, summary = smoke
+    entries = summary["profiles"]
+    names = {"RMS", "PKK", "DISMM", "RMS-PW", "PKK-PW", "DISMM-PW"}
+    assert {e["name"] for e in entries} == names
+    assert len(entries) == 6 * 2  # profiles × smoke frequencies
+    angle = np.linspace(-25.0, 35.0, 2001)
+    for e in entries:
+        assert PROFILE_FIELDS <= set(e)
+        assert e["pr_ci95"][0] <= e["pr_mean"] <= e["pr_ci95"][1]
+        assert 0.0 <= e["p_value"] <= 1.0
+        path = out / e["file"]
+        assert path.name == f"{e['name']}_{round(100 * e['freq_factor'])}.json"
+        profile = load_profile(path)  # validates against the bridge's schema
+        diff = np.asarray(jax_evaluate(profile, angle)) - evaluate_profile(profile, angle)
+        assert np.max(np.abs(diff)) < 1e-9
+        if e["positive_work"]:
+            assert np.all(evaluate_profile(profile, angle) >= 0.0)
+    table = (out / "table1.md").read_text()
+    assert "-37.03%" in table and "DISMM-PW" in table  # the paper's numbers beside ours
+    assert (out / "table1.csv").read_text().count("\n") == 1 + len(entries)
+    assert "Reproduction report" in (out / "report.md").read_text()
+    for name in ("fit_rms.png", "fit_pkk.png", "fit_dismm.png", "table1_heatmap.png"):
+        assert (out / "figures" / name).stat().st_size > 5000

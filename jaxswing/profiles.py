@@ -1,0 +1,358 @@
+"""The profiles stage: fit the families to the optima, re-optimise them on the muscle leg,
+validate them (eq. 4, Monte Carlo), export them as profile JSON and tabulate them (Table 1).
+
+Which optimum each family is fitted to (paper §3.1): RMS ← the pendulum's rms-cost optimum,
+PKK ← the pendulum's peak-cost optimum, DISMM ← the muscle leg's eq. 3 optimum at the default
+weight; each in general and positive work, at every frequency.
+"""
+
+from __future__ import annotations
+
+import csv
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import paper
+from .assist import DEFAULT_W, assisted_swing, eq3_terms, solve_eq3
+from .export import default_limits, export_profile, profile_document, profile_name
+from .fit import fit_trajectories
+from .leg import calibrate
+from .params import natural_frequency
+from .reoptimise import reoptimise
+from .solve import pendulum_problem, solve_pendulum, trajectory_of
+from .validate import N_SUBJECTS, paired_significance, perturbed_subjects, population_rms_bio_torque
+
+SOURCES = {"rms": ("pendulum", "rms"), "pkk": ("pendulum", "peak"), "dismm": ("muscle", "eq3")}
+FAMILY_OF = {"RMS": "rms", "PKK": "pkk", "DISMM": "dismm"}
+
+
+def run(freqs, out, smoke, progress, summary=None):
+    """Everything of the stage; returns the summary's `profiles` entries and writes the files."""
+    summary = summary or {}
+    freqs = list(freqs)
+    models_batch, _ = calibrate(freqs)
+    models = [jax.tree_util.tree_map(lambda x, i=i: x[i], models_batch) for i in range(len(freqs))]
+
+    progress("profiles: discrete optima to fit (pendulum rms/peak, muscle eq. 3)")
+    pend = _pendulum_optima(freqs, summary)
+    musc = _muscle_optima(freqs, models, summary)
+
+    cases = [
+        (fam, pw, i)
+        for fam in ("rms", "pkk", "dismm")
+        for pw in (False, True)
+        for i in range(len(freqs))
+    ]
+    trajectories = {}
+    for fam, pw, i in cases:
+        k = freqs[i]
+        if fam == "dismm":
+            u = jnp.asarray(musc[(pw, k)])
+            trajectories[(fam, pw, i)] = assisted_swing(models[i], u)
+        else:
+            cost = SOURCES[fam][1]
+            u = jnp.asarray(pend[(cost, pw, k)])
+            trajectories[(fam, pw, i)] = trajectory_of(u, pendulum_problem(cost, pw, k))
+
+    progress(f"profiles: fitting {len(cases)} family profiles")
+    fits = {}
+    for fam in ("rms", "pkk", "dismm"):
+        sel = [c for c in cases if c[0] == fam]
+        results = fit_trajectories(fam, [trajectories[c] for c in sel], [c[1] for c in sel])
+        fits.update(zip(sel, results))
+
+    progress(
+        f"profiles: re-optimising {len(cases)} profiles on the muscle leg (eq. 3, w = {DEFAULT_W})"
+    )
+    scales = [float(eq3_terms(models[i], jnp.zeros(20))[0]) for i in range(len(freqs))]
+    reopt = reoptimise(
+        [models[i] for _, _, i in cases],
+        [f for f, _, _ in cases],
+        [fits[c].params_vec for c in cases],
+        [pw for _, pw, _ in cases],
+        DEFAULT_W,
+        [scales[i] for _, _, i in cases],
+    )
+    reopt = dict(zip(cases, reopt))
+
+    n_subjects = 20 if smoke else N_SUBJECTS
+    progress(f"profiles: validating on {n_subjects} perturbed subjects per frequency")
+    entries = []
+    nf = float(natural_frequency())
+    (out / "profiles").mkdir(parents=True, exist_ok=True)
+    for i, k in enumerate(freqs):
+        subjects = perturbed_subjects(models[i], n_subjects, seed=1000 + i)
+        here = [c for c in cases if c[2] == i]
+        fams = ["rms"] + [c[0] for c in here]
+        vecs = [np.zeros(4)] + [reopt[c]["params_vec"] for c in here]
+        rms = population_rms_bio_torque(subjects, fams, vecs)
+        nominal = population_rms_bio_torque(
+            jax.tree_util.tree_map(lambda x: jnp.asarray(x)[None], models[i]), fams, vecs
+        )[0]
+        for j, (fam, pw, _) in enumerate(here, start=1):
+            r = reopt[(fam, pw, i)]
+            stats = paired_significance(rms[:, j], rms[:, 0])
+            name = profile_name(fam, pw)
+            pr = float((nominal[j] - nominal[0]) / nominal[0])
+            doc = profile_document(
+                name,
+                fam,
+                pw,
+                k,
+                k * nf,
+                r["params"],
+                limits=default_limits(fam, r["params"]),
+                provenance={
+                    "model": "muscle",
+                    "cost": "eq3",
+                    "w": DEFAULT_W,
+                    "pr_sim": pr,
+                    "fitted_to": "-".join(SOURCES[fam]),
+                },
+            )
+            path = export_profile(out / "profiles", doc)
+            entries.append(
+                {
+                    "name": name,
+                    "family": fam,
+                    "positive_work": pw,
+                    "freq_factor": k,
+                    "params": r["params"],
+                    "fit_params": fits[(fam, pw, i)].params,
+                    "fit_rmse_nm": fits[(fam, pw, i)].rmse_nm,
+                    "fitted_to": "-".join(SOURCES[fam]),
+                    "pr": pr,
+                    "pr_mean": stats["pr_mean"],
+                    "pr_ci95": stats["pr_ci95"],
+                    "p_value": stats["p_value"],
+                    "n_subjects": stats["n_subjects"],
+                    "rms_bio_torque_nm": float(nominal[j]),
+                    "rms_bio_torque_unassisted_nm": float(nominal[0]),
+                    "motor_effort": r["motor_effort"],
+                    "theta_end_deg": r["theta_end_deg"],
+                    "converged": r["converged"],
+                    "iterations": r["iterations"],
+                    "file": str(path.relative_to(out)),
+                }
+            )
+    bad = [e for e in entries if not e["converged"]]
+    progress(f"profiles: {len(entries) - len(bad)}/{len(entries)} re-optimisations converged")
+    _figures(entries, trajectories, fits, reopt, cases, freqs, out)
+    write_table1(entries, freqs, out)
+    return entries
+
+
+def _pendulum_optima(freqs, summary):
+    have = {
+        (e["cost"], e["positive_work"], e["freq_factor"]): e["torque_nm"]
+        for e in summary.get("pendulum", [])
+    }
+    need = [(c, pw, k) for c in ("rms", "peak") for pw in (False, True) for k in freqs]
+    missing = [n for n in need if n not in have]
+    if missing:
+        results = solve_pendulum([pendulum_problem(*n) for n in missing])
+        have.update({n: r["torque_nm"] for n, r in zip(missing, results)})
+    return have
+
+
+def _muscle_optima(freqs, models, summary):
+    have = {
+        (e["positive_work"], e["freq_factor"]): e["torque_nm"]
+        for e in summary.get("muscle_discrete", [])
+        if e["w"] == DEFAULT_W
+    }
+    need = [(pw, i) for pw in (False, True) for i in range(len(freqs))]
+    missing = [(pw, i) for pw, i in need if (pw, freqs[i]) not in have]
+    if missing:
+        results = solve_eq3(
+            [models[i] for _, i in missing], [DEFAULT_W] * len(missing), [pw for pw, _ in missing]
+        )
+        have.update({(pw, freqs[i]): r["torque_nm"] for (pw, i), r in zip(missing, results)})
+    return have
+
+
+def _pct(k):
+    return f"{round(100 * k)}% NF"
+
+
+def _figures(entries, trajectories, fits, reopt, cases, freqs, out):
+    import matplotlib.pyplot as plt
+
+    from .families import family_torque
+
+    angle = np.linspace(-20, 30, 201)
+    for fam, fig_no in (("rms", 5), ("pkk", 7), ("dismm", 9)):
+        fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
+        for ax, pw in zip(axes, (False, True)):
+            for i, k in enumerate(freqs):
+                traj = trajectories[(fam, pw, i)]
+                th = np.degrees(np.asarray(traj.state[..., 0])).ravel()
+                tq = np.asarray(traj.torque_nm).ravel()
+                line = ax.plot(th, tq, lw=1, alpha=0.6, label=f"{_pct(k)} discrete optimum")[0]
+                fit = fits[(fam, pw, i)]
+                ax.plot(
+                    angle,
+                    np.asarray(family_torque(fam, jnp.asarray(fit.params_vec), angle)),
+                    "--",
+                    color=line.get_color(),
+                    label=f"{_pct(k)} fit (RMSE {fit.rmse_nm:.2f} N·m)",
+                )
+                ro = reopt[(fam, pw, i)]
+                ax.plot(
+                    angle,
+                    np.asarray(family_torque(fam, jnp.asarray(ro["params_vec"]), angle)),
+                    "-",
+                    lw=2,
+                    color=line.get_color(),
+                    label=f"{_pct(k)} re-optimised",
+                )
+            ax.axhline(0, color="0.6", lw=0.8)
+            ax.set_title(f"{profile_name(fam, pw)} ({'positive' if pw else 'general'} work)")
+            ax.set_xlabel("hip angle θ (deg)")
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize=6)
+        axes[0].set_ylabel("torque (N·m)")
+        fig.suptitle(
+            f"Fig. {fig_no} analogue: {fam.upper()} parameterisation over the discrete optima"
+        )
+        fig.tight_layout()
+        fig.savefig(out / "figures" / f"fit_{fam}.png", dpi=120)
+        plt.close(fig)
+    names = list(paper.TABLE1)
+    grid = np.full((len(names), len(freqs)), np.nan)
+    for e in entries:
+        grid[names.index(e["name"]), freqs.index(e["freq_factor"])] = 100 * e["pr"]
+    fig, ax = plt.subplots(figsize=(6, 4))
+    im = ax.imshow(grid, cmap="RdBu", vmin=-60, vmax=60)
+    ax.set_xticks(range(len(freqs)), [_pct(k) for k in freqs])
+    ax.set_yticks(range(len(names)), names)
+    for r in range(len(names)):
+        for c in range(len(freqs)):
+            paper_value = paper.TABLE1[names[r]].get(freqs[c])
+            text = f"{grid[r, c]:.1f}%" + (
+                f"\n({100 * paper_value:.1f}%)" if paper_value is not None else ""
+            )
+            ax.text(c, r, text, ha="center", va="center", fontsize=7)
+    fig.colorbar(im, label="PR, change in RMS τ_b (%)")
+    ax.set_title("Table 1: ours (paper in brackets)")
+    fig.tight_layout()
+    fig.savefig(out / "figures" / "table1_heatmap.png", dpi=120)
+    plt.close(fig)
+
+
+def write_table1(entries, freqs, out):
+    """Table 1 (ours beside the paper's) and the simulation rows of Tables 4–6."""
+    by = {(e["name"], e["freq_factor"]): e for e in entries}
+    lines = [
+        "# Table 1: percent change in RMS biological torque (eq. 4)",
+        "",
+        "Ours (nominal subject; Monte-Carlo mean [95 % CI], p) beside the paper's.",
+        "",
+        "| profile | " + " | ".join(_pct(k) for k in freqs) + " |",
+        "| --- |" + " --- |" * len(freqs),
+    ]
+    rows = [
+        ["profile", "freq_factor", "pr", "pr_mean", "ci95_low", "ci95_high", "p_value", "paper_pr"]
+    ]
+    for name in paper.TABLE1:
+        cells = []
+        for k in freqs:
+            e = by.get((name, k))
+            ref = paper.TABLE1[name].get(k)
+            ref_s = f"{100 * ref:.2f}%" if ref is not None else "n/a"
+            if e is None:
+                cells.append(f"n/a (paper {ref_s})")
+                continue
+            lo, hi = e["pr_ci95"]
+            cells.append(
+                f"{100 * e['pr']:.2f}% ({100 * e['pr_mean']:.1f} [{100 * lo:.1f}, {100 * hi:.1f}], "
+                f"p={e['p_value']:.1g}); paper {ref_s}"
+            )
+            rows.append([name, k, e["pr"], e["pr_mean"], lo, hi, e["p_value"], ref])
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    lines += [
+        "",
+        "# Simulation rows of Tables 4–6 (mean PR of the cells in each group)",
+        "",
+        "| table | group | ours | paper |",
+        "| --- | --- | --- | --- |",
+    ]
+    for table, groups in paper.GROUPS.items():
+        for group, cells in groups.items():
+            values = [by[(p, k)]["pr"] for p, k in cells if (p, k) in by]
+            ours = (
+                f"{100 * np.mean(values):.2f}%" if values and len(values) == len(cells) else "n/a"
+            )
+            ref = getattr(paper, table.upper())["Simulation"][group]
+            lines.append(f"| {table} | {group} | {ours} | {100 * ref:.2f}% |")
+    (out / "table1.md").write_text("\n".join(lines) + "\n")
+    with open(out / "table1.csv", "w", newline="") as f:
+        csv.writer(f).writerows(rows)
+
+
+def write_report(summary, out):
+    """`report.md`: what reproduces the paper and what does not, from this run's numbers."""
+    entries = summary.get("profiles", [])
+    cal = summary.get("calibration", [])
+    lines = ["# Reproduction report", ""]
+    if summary.get("config", {}).get("smoke"):
+        lines += ["**Smoke run**: reduced frequencies, weights and Monte-Carlo population.", ""]
+    if entries:
+        prs = np.array([e["pr"] for e in entries])
+        sig = sum(e["p_value"] < 0.05 and e["pr_mean"] < 0 for e in entries)
+        ref = [
+            paper.TABLE1[e["name"]][e["freq_factor"]]
+            for e in entries
+            if e["freq_factor"] in paper.TABLE1[e["name"]]
+        ]
+        lines += [
+            (
+                f"- Profiles validated: {len(entries)}; mean PR {100 * prs.mean():.1f} % "
+                f"(paper, same cells: {100 * np.mean(ref):.1f} %)."
+            ),
+            (
+                f"- Significant reductions (Wilcoxon p < 0.05 over {entries[0]['n_subjects']} perturbed "
+                f"subjects): {sig} of {len(entries)} (the paper reports all)."
+            ),
+        ]
+        low = [e["pr"] for e in entries if e["freq_factor"] < 1]
+        high = [e["pr"] for e in entries if e["freq_factor"] > 1]
+        if low and high:
+            lines.append(
+                f"- Low vs high frequency: {100 * np.mean(low):.1f} % vs {100 * np.mean(high):.1f} % "
+                "(paper: simulation favours low frequency, −28.8 % vs −13.1 %)."
+            )
+        gen = [e["pr"] for e in entries if not e["positive_work"]]
+        pos = [e["pr"] for e in entries if e["positive_work"]]
+        lines.append(
+            f"- General vs positive work: {100 * np.mean(gen):.1f} % vs {100 * np.mean(pos):.1f} % "
+            "(paper: −22.2 % vs −19.7 %)."
+        )
+    lines += [
+        "",
+        "## Why numbers differ from the paper",
+        "",
+        (
+            "- The paper does not give its muscle parameters, PID gains, bumpers or eq. 3 weight; "
+            "we use Geyer–Herr curves with Song–Geyer RF/BF parameters, one hip degree of freedom "
+            "with the knee frozen, and a PID tracking a minimum-jerk reference (calibrated by "
+            "gradients per frequency), so absolute reductions are not expected to match."
+        ),
+        (
+            f"- Families are re-optimised with eq. 3 at w = {DEFAULT_W} in SI units; a larger w buys "
+            "larger reductions with more motor effort (figures/eq3_tradeoff.png)."
+        ),
+        (
+            "- Reductions come from a swing that still swings: every optimum keeps θ(T) ≥ 29° "
+            "(see `theta_end_deg` in summary.json)."
+        ),
+    ]
+    if cal:
+        lines.append(
+            "- Unassisted timing error after calibration: "
+            + ", ".join(f"{_pct(c['freq_factor'])} {c['timing_error_pct']:+.2f} %" for c in cal)
+            + "."
+        )
+    (out / "report.md").write_text("\n".join(lines) + "\n")
