@@ -301,7 +301,10 @@ def write_report(summary, out):
         lines += ["**Smoke run**: reduced frequencies, weights and Monte-Carlo population.", ""]
     if entries:
         prs = np.array([e["pr"] for e in entries])
-        sig = sum(e["p_value"] < 0.05 and e["pr_mean"] < 0 for e in entries)
+        # A reduction counts when it is significant and its whole 95 % interval lies below
+        # −0.5 %: a profile that collapsed to ~0 torque can be "significant" at 1e-10 effect.
+        sig = sum(e["p_value"] < 0.05 and e["pr_ci95"][1] < -0.005 for e in entries)
+        conv = sum(e["converged"] for e in entries)
         ref = [
             paper.TABLE1[e["name"]][e["freq_factor"]]
             for e in entries
@@ -314,7 +317,13 @@ def write_report(summary, out):
             ),
             (
                 f"- Significant reductions (Wilcoxon p < 0.05 over {entries[0]['n_subjects']} perturbed "
-                f"subjects): {sig} of {len(entries)} (the paper reports all)."
+                f"subjects, 95 % interval below −0.5 %): {sig} of {len(entries)} "
+                "(the paper reports all)."
+            ),
+            (
+                f"- Re-optimisations converged to tolerance: {conv} of {len(entries)}; the others "
+                "are the iterate after the stage's Newton budget, marked `converged: false` in "
+                "summary.json (still validated and exported, so they can be inspected)."
             ),
         ]
         low = [e["pr"] for e in entries if e["freq_factor"] < 1]
