@@ -85,6 +85,7 @@ def main(argv=None):
         print(f"error: {e}", file=sys.stderr)
         return 2
 
+    enable_compilation_cache()
     import jaxswing  # noqa: F401  (enables float64)
     from jaxswing import stages
 
@@ -123,6 +124,20 @@ def main(argv=None):
     _write_json(summary_path, summary)
     progress(f"wrote {summary_path} and {out / 'figures'}")
     return 0
+
+
+def enable_compilation_cache():
+    """Keep compiled XLA programs between runs: a second run skips most of the JIT wait.
+
+    The folder is `$JAXSWING_CACHE_DIR`, else `~/.cache/jaxswing/xla`; set the variable to an
+    empty string to turn the cache off.
+    """
+    import jax
+
+    folder = os.environ.get("JAXSWING_CACHE_DIR", str(Path.home() / ".cache" / "jaxswing" / "xla"))
+    if folder:
+        jax.config.update("jax_compilation_cache_dir", folder)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 
 def _write_json(path, obj):

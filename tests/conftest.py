@@ -1,7 +1,17 @@
+import os
+from pathlib import Path
+
 import jax
 import pytest
 
 jax.config.update("jax_enable_x64", True)
+
+# One compilation cache for the test process and the sweeps it starts: the same solvers are
+# compiled in several tests (and subprocesses) and the muscle ones take about a minute each.
+_CACHE = Path(__file__).resolve().parents[1] / ".pytest_cache" / "xla"
+os.environ.setdefault("JAXSWING_CACHE_DIR", str(_CACHE))
+jax.config.update("jax_compilation_cache_dir", os.environ["JAXSWING_CACHE_DIR"])
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 from jaxswing.params import FREQUENCY_FACTORS as DEFAULT_FREQS
 
