@@ -22,6 +22,19 @@ def _pct(k):
     return f"{round(100 * k)}% NF"
 
 
+def _curve_label(entry):
+    """A figure legend entry that never passes off an unconverged problem as an optimum."""
+    return _pct(entry["freq_factor"]) + ("" if entry["converged"] else " (not converged)")
+
+
+def _say_convergence(stage, entries, describe, progress):
+    bad = [e for e in entries if not e["converged"]]
+    progress(f"{stage}: {len(entries) - len(bad)}/{len(entries)} converged")
+    for e in bad:
+        work = "PW" if e["positive_work"] else "general"
+        progress(f"  NOT converged: {describe(e)} {work} {_pct(e['freq_factor'])}")
+
+
 def header(freqs, smoke):
     leg = LegParams()
     config = SMOKE_CONFIG if smoke else FULL_CONFIG
@@ -76,17 +89,12 @@ def pendulum_stage(freqs, costs, out, smoke, progress):
                 "iterations": r["iterations"],
             }
         )
-    bad = [e for e in entries if not e["converged"]]
-    progress(f"pendulum: {len(entries) - len(bad)}/{len(entries)} converged")
-    for e in bad:
-        progress(
-            f"  NOT converged: {e['cost']} {'PW' if e['positive_work'] else 'general'} {_pct(e['freq_factor'])}"
-        )
+    _say_convergence("pendulum", entries, lambda e: e["cost"], progress)
     for cost in costs:
         for pw in (False, True):
             curves = [
                 (
-                    _pct(e["freq_factor"]) + ("" if e["converged"] else " (not converged)"),
+                    _curve_label(e),
                     e["angle_deg"],
                     e["torque_nm"],
                 )
@@ -170,17 +178,12 @@ def muscle_stage(freqs, out, smoke, progress):
                 "iterations": r["iterations"],
             }
         )
-    bad = [e for e in entries if not e["converged"]]
-    progress(f"muscle: {len(entries) - len(bad)}/{len(entries)} converged")
-    for e in bad:
-        progress(
-            f"  NOT converged: w={e['w']} {'PW' if e['positive_work'] else 'general'} {_pct(e['freq_factor'])}"
-        )
+    _say_convergence("muscle", entries, lambda e: f"w={e['w']}", progress)
     figures = out / "figures"
     for pw in (False, True):
         curves = [
             (
-                _pct(e["freq_factor"]) + ("" if e["converged"] else " (not converged)"),
+                _curve_label(e),
                 e["angle_deg"],
                 e["torque_nm"],
             )
