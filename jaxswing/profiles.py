@@ -134,6 +134,7 @@ def run(freqs, out, smoke, progress, summary=None):
                     "theta_end_deg": r["theta_end_deg"],
                     "converged": r["converged"],
                     "iterations": r["iterations"],
+                    "dual_infeasibility": r["dual_infeasibility"],
                     "file": str(path.relative_to(out)),
                 }
             )
@@ -322,8 +323,11 @@ def write_report(summary, out):
             ),
             (
                 f"- Re-optimisations converged to tolerance: {conv} of {len(entries)}; the others "
-                "are the iterate after the stage's Newton budget, marked `converged: false` in "
-                "summary.json (still validated and exported, so they can be inspected)."
+                "are the iterate after the stage's Newton budget (largest remaining gradient of "
+                f"the Lagrangian {max([e['dual_infeasibility'] for e in entries]):.1e} on an O(1) "
+                "objective), marked `converged: false` in summary.json and still validated and "
+                "exported. The family torques are piecewise linear in angle, so the objective's "
+                "curvature jumps as an anchor crosses a grid angle, which slows Newton's endgame."
             ),
         ]
         low = [e["pr"] for e in entries if e["freq_factor"] < 1]

@@ -6,11 +6,13 @@ function the bridge plays in FORWARD. Eq. 3's motor term for a continuous profil
 ∫τ² dt / Δt², which equals τ_mᵀτ_m/Δt for a zero-order-hold profile on N knots of Δt = T/N,
 so families and discrete optima are scored on the same scale.
 
-All three families share one compiled problem: the decision vector is padded to the largest
-family (DISMM, 6 free parameters); a one-hot family selector picks the torque, and unused
-entries are pinned to 0 by a z² term. The parameters are optimised in the unconstrained
-coordinates of `families.from_unconstrained`, so locations stay inside the swing and in
-order, and PW torques stay ≥ 0, at every iterate.
+All three families share one compiled problem: the decision vector holds the parameters
+themselves (torques in N·m, then locations in degrees), padded to the largest family (DISMM,
+6 free parameters); a one-hot family selector picks the torque, and unused entries are pinned
+to 0 by a z² term. The bounds are inequality constraints of the interior-point method:
+|τ| ≤ the motor limit (0 ≤ τ for PW twins), locations inside the swing, in order and at least
+`BOUNDS.min_gap_deg` apart. (An earlier version optimised in sigmoid/softmax coordinates; there
+a torque at its bound sits on a flat tail and Newton stalls.)
 """
 
 from __future__ import annotations
@@ -25,13 +27,13 @@ import numpy as np
 from . import nlp
 from .families import (
     FAMILIES,
+    LOCATION_NAMES,
+    TORQUE_NAMES,
     FamilyBounds,
     family_torque_rad,
     forward_gate,
-    from_unconstrained,
     n_free,
     params_to_dict,
-    to_unconstrained,
 )
 from .leg import (
     DEFAULT_SUBSTEPS,
@@ -49,9 +51,28 @@ N_PAD = max(n_free(f) for f in FAMILIES)
 BOUNDS = FamilyBounds()
 
 
-def _params(z, positive_work):
-    """Full parameter vectors of all families from one padded z (only the selected one matters)."""
-    return [from_unconstrained(f, z[: n_free(f)], positive_work, BOUNDS) for f in FAMILIES]
+def _params(z):
+    """Full parameter vectors of all families from one padded z (only the selected one acts)."""
+    out = []
+    for f in FAMILIES:
+        vec = z[: n_free(f)]
+        if f == "pkk":
+            vec = jnp.concatenate([vec, jnp.full(1, BOUNDS.pkk_width_deg)])
+        out.append(vec)
+    return out
+
+
+def _bound_rows(family, z, positive_work):
+    """Inequality rows (≥ 0) of one family's bounds, in a fixed layout: 8 torque + 3 gap rows."""
+    n_t, n_l = len(TORQUE_NAMES[family]), len(LOCATION_NAMES[family])
+    m, gap = BOUNDS.max_torque_nm, BOUNDS.min_gap_deg
+    start, end = BOUNDS.swing_deg
+    tau = z[:n_t]
+    lower = jnp.where(positive_work > 0.5, tau, tau + m)
+    torque_rows = jnp.concatenate([m - tau, lower, jnp.ones(2 * (4 - n_t))])
+    anchors = jnp.concatenate([jnp.array([start]), z[n_t : n_t + n_l], jnp.array([end])])
+    gap_rows = jnp.diff(anchors) - gap
+    return jnp.concatenate([torque_rows, gap_rows, jnp.ones(3 - gap_rows.shape[0])])
 
 
 def _applied_torque(family_onehot, params, theta, omega):
@@ -104,19 +125,21 @@ class FamilyProblem:
 def _problem(z, p: FamilyProblem, substeps):
     from .assist import SWING_MARGIN_DEG
 
-    params = _params(z, p.positive_work)
+    params = _params(z)
     bio, motor, _, theta_end = family_terms(p.model, p.family_onehot, params, substeps)
     n_used = jnp.sum(p.family_onehot * jnp.array([n_free(f) for f in FAMILIES]))
     used = (jnp.arange(N_PAD) < n_used).astype(float)
     objective = (p.w * bio + (1 - p.w) * motor) / p.scale + jnp.sum((1 - used) * z**2)
     swing = theta_end - (p.model.controller.thetaT_rad - math.radians(SWING_MARGIN_DEG))
-    return objective, jnp.zeros(0), swing[None]
+    bounds = sum(
+        p.family_onehot[i] * _bound_rows(f, z, p.positive_work) for i, f in enumerate(FAMILIES)
+    )
+    return objective, jnp.zeros(0), jnp.concatenate([swing[None], bounds])
 
 
-# Torques near a bound sit on the flat tail of their sigmoid/tanh map, where stationarity in z
-# is reached slowly; 60 Newton iterations bound the stage's time, and a problem that has not
-# met the tolerances by then is reported as not converged.
-REOPT_OPTIONS = nlp.SolverOptions(max_iterations=60)
+# A bound on the stage's time; a problem that has not met the tolerances by then is reported
+# as not converged.
+REOPT_OPTIONS = nlp.SolverOptions(max_iterations=80)
 
 
 @functools.cache
@@ -125,9 +148,9 @@ def batch_solver(substeps: int = DEFAULT_SUBSTEPS, options=REOPT_OPTIONS):
     return jax.jit(jax.vmap(lambda p: nlp.solve(problem, p.z0, p, options)))
 
 
-def padded_start(family, params_vec, positive_work):
-    """Unconstrained start point (padded to `N_PAD`) of a fitted parameter vector."""
-    z = np.asarray(to_unconstrained(family, jnp.asarray(params_vec), positive_work, BOUNDS))
+def padded_start(family, params_vec):
+    """Start point (padded to `N_PAD`): the free parameters of a fitted vector."""
+    z = np.asarray(params_vec, dtype=float)[: n_free(family)]
     return np.concatenate([z, np.zeros(N_PAD - z.shape[0])])
 
 
@@ -155,16 +178,12 @@ def reoptimise(models, families, start_params, positive_work, w, scales, substep
         w=jnp.full(len(models), float(w)),
         positive_work=jnp.asarray(positive_work, float),
         scale=jnp.asarray(scales, float),
-        z0=jnp.asarray(
-            np.stack(
-                [padded_start(f, p, pw) for f, p, pw in zip(families, start_params, positive_work)]
-            )
-        ),
+        z0=jnp.asarray(np.stack([padded_start(f, p) for f, p in zip(families, start_params)])),
     )
     res = jax.device_get(batch_solver(substeps)(problems))
     out = []
-    for i, (family, pw) in enumerate(zip(families, positive_work)):
-        vec = np.asarray(from_unconstrained(family, res.z[i, : n_free(family)], pw, BOUNDS))
+    for i, family in enumerate(families):
+        vec = np.asarray(_params(jnp.asarray(res.z[i]))[FAMILIES.index(family)])
         _bio, motor, rms, theta_end = jax.device_get(
             _terms_jit(substeps)(models[i], jnp.asarray(onehot(family)), _all_params(family, vec))
         )
@@ -174,6 +193,7 @@ def reoptimise(models, families, start_params, positive_work, w, scales, substep
                 "params_vec": vec,
                 "converged": bool(res.converged[i]),
                 "iterations": int(res.iterations[i]),
+                "dual_infeasibility": float(res.dual_infeasibility[i]),
                 "rms_bio_torque_nm": float(rms),
                 "motor_effort": float(motor),
                 "theta_end_deg": math.degrees(float(theta_end)),
