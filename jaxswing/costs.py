@@ -51,28 +51,37 @@ def exact_costs(torque_knots, trajectory, leg, task):
 
 def surrogate_costs(torque_knots, peak_bound, trajectory, leg, task):
     """The six smooth, O(1)-scaled objectives in `COSTS` order, as an array (6,)."""
-    torque_ref, omega_ref = reference_scales(leg, task)
-    u = trajectory.torque_nm
-    omega = trajectory.state[..., 1]
-    T = task.swing_time_s
+    h = trajectory.t[0, 1] - trajectory.t[0, 0]
+    stage = stage_costs(trajectory.torque_nm, trajectory.state[..., 1], h, leg, task)
+    return knot_costs(torque_knots, peak_bound, leg, task) + stage
+
+
+def knot_costs(torque_knots, peak_bound, leg, task):
+    """The part of `surrogate_costs` that depends on the knots alone (6,)."""
+    torque_ref, _ = reference_scales(leg, task)
     n = torque_knots.shape[0]
-    dt = T / n
+    dt = task.swing_time_s / n
     effort = jnp.mean(torque_knots**2) / torque_ref**2
     reg = REGULARISATION * effort
-    energy_ref = torque_ref * omega_ref * T
-    energy = trajectory.integral(smooth_abs(u * omega, SMOOTHING * torque_ref * omega_ref))
-    impulse = trajectory.integral(smooth_abs(u, SMOOTHING * torque_ref))
     jerk = jnp.sum((jnp.diff(torque_knots) / dt) ** 2) * dt**2 / (n * torque_ref**2)
-    momentum = trajectory.integral((leg.inertia_kg_m2 * omega) ** 2) / (
+    zero = jnp.zeros_like(effort)
+    return jnp.stack([effort, peak_bound / torque_ref + reg, reg, jerk + reg, reg, reg]) + zero
+
+
+def stage_costs(u, omega, h, leg, task):
+    """The trajectory integrals of `surrogate_costs` (6,) on a grid of step h: torques u and
+    velocities ω of one knot interval, or of all (`surrogate_costs = knot_costs + Σ stage`)."""
+    torque_ref, omega_ref = reference_scales(leg, task)
+    T = task.swing_time_s
+
+    def integral(values):
+        return jnp.sum(0.5 * h * (values[..., 1:] + values[..., :-1]))
+
+    energy_ref = torque_ref * omega_ref * T
+    energy = integral(smooth_abs(u * omega, SMOOTHING * torque_ref * omega_ref))
+    impulse = integral(smooth_abs(u, SMOOTHING * torque_ref))
+    momentum = integral((leg.inertia_kg_m2 * omega) ** 2) / (
         (leg.inertia_kg_m2 * omega_ref) ** 2 * T
     )
-    return jnp.stack(
-        [
-            effort,
-            peak_bound / torque_ref + reg,
-            energy / energy_ref + reg,
-            jerk + reg,
-            momentum + reg,
-            impulse / (torque_ref * T) + reg,
-        ]
-    )
+    zero = jnp.zeros_like(energy)
+    return jnp.stack([zero, zero, energy / energy_ref, zero, momentum, impulse / (torque_ref * T)])

@@ -2,15 +2,14 @@
 
 Solves  min f(z)  s.t.  c(z) = 0,  h(z) ≥ 0  for a few dozen unknowns z, where f, c and h
 are JAX functions of `(z, params)`. It is written to be `vmap`ped over `params` (and the
-start point): every array has a fixed shape, the only control flow is one `lax.while_loop`,
-and the line search tries all its step lengths at once instead of backtracking in a loop.
+start point): every array has a fixed shape and the control flow is `lax.while_loop`s.
 
 The method (after Wächter & Biegler's IPOPT, much simplified):
 - slacks s > 0 turn h(z) ≥ 0 into h(z) − s = 0; the barrier −μ Σ log s keeps them positive;
 - each iteration takes a Newton step on the perturbed KKT conditions with the exact
-  Hessian of the Lagrangian (JAX forward-over-reverse), condensed to an (n + m_eq) system;
+  Hessian of the Lagrangian, condensed to an (n + m_eq) system;
 - inertia correction: the Hessian block is shifted by δI so that its projection on the
-  null space of ∇c is positive definite (computed exactly from the eigenvalues);
+  null space of ∇c is positive definite (δ exactly from the lowest eigenvalue);
 - fraction-to-the-boundary rule for s and the inequality multipliers λ;
 - an ℓ1 exact-penalty merit function with Armijo acceptance over a fixed ladder of step
   lengths, plus a second-order correction of the equality constraints for the full step
@@ -21,6 +20,27 @@ The method (after Wächter & Biegler's IPOPT, much simplified):
 Converged means: constraint violation ≤ `tol_constraint`, scaled dual infeasibility ≤
 `tol_dual` and complementarity ≤ `tol_complementarity`, at the smallest barrier. A problem
 that hits `max_iterations` first is reported with `converged=False`.
+
+**Derivatives.** A problem is either a black box `problem(z, params) -> (f, c, h)` (first
+derivatives by `jax.jacfwd`, the Hessian of the Lagrangian by `jax.hessian`, i.e. forward
+over reverse, each with n tangents through the whole trajectory rollout), or a
+[`ShootingProblem`][] that exposes the rollout's interval structure. For the latter the
+derivatives are the same numbers (to round-off) at a fraction of the cost: forward-mode
+Jacobians and λ-weighted Hessians of each knot interval with respect to its own (n_x + n_v)
+inputs, computed for all intervals at once, then chained (the discrete-time first- and
+second-order adjoint). On the pendulum (21 unknowns, 20 intervals × 20 RK4 steps) that is
+about 3 tangents over 20 steps instead of 21 tangents over 400 steps.
+
+**Speed without changing the iterates.** The line search evaluates the full step, then (only
+where it failed) the second-order correction, and only then, while any member of a
+`vmap`ped batch still needs it, the shorter steps in chunks (`line_search_chunk`); the
+accepted step is the one the full ladder would pick. The lowest eigenvalue for the inertia
+correction is computed only when a Cholesky factorisation shows that the shift may be
+needed (for a whole batch: if any member needs it). The small dense linear algebra (LU
+with partial pivoting, Householder null space, Cholesky test, Sturm bisection) is plain
+JAX: jaxlib 0.10's batched CPU LAPACK kernels can deadlock XLA's thread pool when several
+run at once (one per device under sharding). [`solve_batch`][] runs a large batch in chunks,
+each iterating only until its own slowest member has converged.
 """
 
 from __future__ import annotations
@@ -43,6 +63,7 @@ class SolverOptions:
     inertia_floor: float = 1e-8
     max_step: float = 10.0
     debug: bool = False
+    line_search_chunk: int = 4  # shorter steps tried at once once the full step and SOC fail
 
 
 @dataclasses.dataclass(frozen=True)
@@ -66,44 +87,102 @@ jax.tree_util.register_dataclass(
 )
 
 
-def solve(problem: Callable, z0, params, options: SolverOptions = SolverOptions()) -> NLPResult:
+@dataclasses.dataclass(frozen=True)
+class ShootingProblem:
+    """A single-shooting problem whose trajectory is a chain of knot intervals.
+
+    With v = `interval_inputs(z, params)` of shape (N, n_v), which must be **linear** in z
+    (e.g. the knot torques that act on each interval), and x_0 = `initial_state(params)`
+    (independent of z), the trajectory is
+
+        X[k] = interval(x_k, v[k], k, params)   (shape (S+1, n_x), X[k][0] = x_k),
+        x_{k+1} = X[k][-1],
+
+    and the problem is `(f, c, h) = outputs(z, X, params)` with X of shape (N, S+1, n_x),
+    exactly as a black-box problem returns them. Calling the instance, `problem(z, params)`,
+    is that black box. Set `affine_constraints` when c and h are affine in (z, X) jointly
+    (terminal states, path bounds on states or controls): the Hessian then skips their
+    (zero) curvature through the outputs; the dynamics' curvature is always included.
+
+    Optionally, the objective's split into a part of z alone and a sum of interval terms,
+
+        f(z, X) = knot_objective(z, params) + Σ_k stage_objective(X[k], v[k], k, params),
+
+    lets the Hessian take the objective's curvature interval by interval too (with the
+    intervals' own n_x + n_v directions instead of n directions through the whole grid).
+    `outputs` still gives the values and first derivatives; the split is used for the
+    Hessian only, so it must be exact (test it against the black box).
+    """
+
+    interval: Callable
+    initial_state: Callable
+    interval_inputs: Callable
+    outputs: Callable
+    affine_constraints: bool = False
+    knot_objective: Callable | None = None
+    stage_objective: Callable | None = None
+
+    def rollout(self, z, params):
+        """The states X (N, S+1, n_x) on every interval's grid."""
+        v = self.interval_inputs(z, params)
+
+        def step(x, inputs):
+            k, vk = inputs
+            states = self.interval(x, vk, k, params)
+            return states[-1], states
+
+        _, states = jax.lax.scan(step, self.initial_state(params), (jnp.arange(v.shape[0]), v))
+        return states
+
+    def __call__(self, z, params):
+        return self.outputs(z, self.rollout(z, params), params)
+
+
+def solve(
+    problem: Callable, z0, params, options: SolverOptions = SolverOptions(), ineq_active=None
+) -> NLPResult:
     """Minimise f(z) s.t. c(z) = 0 and h(z) ≥ 0, where `(f, c, h) = problem(z, params)`.
 
     **Arguments:**
     - `problem`: a JAX function of `(z, params)` returning the scalar objective, the (m_eq,)
       equality residuals and the (m_in,) inequality values (m_in may be 0). One function,
-      so that one forward pass (one trajectory rollout) serves all three.
+      so that one forward pass (one trajectory rollout) serves all three. A
+      [`ShootingProblem`][] gets structured (much cheaper, equal) derivatives.
     - `z0`: start point, (n,). It need not be feasible.
     - `params`: any pytree; `vmap` over it (and `z0`) to solve a batch.
     - `options`: tolerances and limits.
+    - `ineq_active`: optional (m_in,) booleans (vmappable, fixed for the solve): rows marked
+      False are absent, whatever their values; their multipliers are 0. A batch that mixes
+      problems with different constraint sets can mask rows this way instead of replacing
+      them by a constant, whose barrier multiplier would otherwise have to be driven to 0
+      (several extra iterations for a problem whose real rows are all absent).
 
     **Returns:** an `NLPResult`.
     """
     o = options
     n = z0.shape[0]
-    _, c0, h0 = problem(z0, params)
+    ev = (
+        _Shooting(problem, params, z0)
+        if isinstance(problem, ShootingProblem)
+        else _BlackBox(problem, params)
+    )
+    _, c0, h0 = jax.eval_shape(lambda z: problem(z, params), z0)
     m_eq, m_in = c0.shape[0], h0.shape[0]
+    active = jnp.ones(m_in, bool) if ineq_active is None else jnp.asarray(ineq_active, bool)
 
-    def fch(z):
-        f, c, h = problem(z, params)
-        return jnp.concatenate([f[None], c, h])
+    def mask_h(h):
+        return jnp.where(active, h, 1.0) if ineq_active is not None else h
 
     def split(v):
         return v[0], v[1 : 1 + m_eq], v[1 + m_eq :]
 
-    def derivatives(z):
-        """Values and first derivatives of f, c, h from one forward-mode pass."""
-        values, jac = fch(z), jax.jacfwd(fch)(z)
+    def derivatives(z, cache):
+        """Values and first derivatives of f, c, h (and the cache the Hessian reuses)."""
+        values, jac, cache = ev.derivatives(z, cache)
         (f, c, h), (grad, jc, jh) = split(values), split(jac)
-        return f, c, h, grad, jc, jh
-
-    def hess_lagrangian(z, y, lam):
-        weights = jnp.concatenate([jnp.ones(1), -y, -lam])
-        return jax.hessian(lambda z: weights @ fch(z))(z)
-
-    def merit_terms(z):
-        f, c, h = split(fch(z))
-        return f, c, h
+        if ineq_active is not None:
+            h, jh = mask_h(h), jnp.where(active[:, None], jh, 0.0)
+        return (f, c, h, grad, jc, jh), cache
 
     def merit(f, c, h, s, mu, nu):
         return f - mu * jnp.sum(jnp.log(s)) + nu * (jnp.sum(jnp.abs(c)) + jnp.sum(jnp.abs(h - s)))
@@ -117,7 +196,7 @@ def solve(problem: Callable, z0, params, options: SolverOptions = SolverOptions(
         )
         e_dual = jnp.max(jnp.abs(r_dual)) / scale
         e_primal = jnp.maximum(_amax(c), _amax(h - s))
-        e_comp = _amax(s * lam - mu) / scale
+        e_comp = _amax(jnp.where(active, s * lam - mu, 0.0)) / scale
         return e_dual, e_primal, e_comp
 
     def step_to_boundary(v, dv, tau):
@@ -125,21 +204,24 @@ def solve(problem: Callable, z0, params, options: SolverOptions = SolverOptions(
         return jnp.minimum(1.0, jnp.min(ratio, initial=jnp.inf))
 
     def body(state):
-        z, s, y, lam, mu, nu, it, _, d = state
+        z, s, y, lam, mu, nu, it, _, d, cache = state
         f, c, h, grad, jc, jh = d
         # Newton step on the perturbed KKT conditions, condensed to (dz, dy).
         sigma = lam / s
-        w = hess_lagrangian(z, y, lam) + jh.T @ (sigma[:, None] * jh)
+        weights = jnp.concatenate([jnp.ones(1, z.dtype), -y, -lam])
+        w = ev.hessian(z, weights, cache) + jh.T @ (sigma[:, None] * jh)
         w = w + _inertia_shift(w, jc, o.inertia_floor) * jnp.eye(n)
         rhs = -grad + jc.T @ y + jh.T @ (mu / s - sigma * (h - s))
         if m_eq:
             kkt = jnp.block([[w, jc.T], [jc, -1e-14 * jnp.eye(m_eq)]])
-            sol = jnp.linalg.solve(kkt, jnp.concatenate([rhs, -c]))
+            sol = _solve(kkt, jnp.concatenate([rhs, -c]))
             dz, dy = sol[:n], -sol[n:]
         else:
-            dz, dy = jnp.linalg.solve(w, rhs), jnp.zeros(0, z.dtype)
+            dz, dy = _solve(w, rhs), jnp.zeros(0, z.dtype)
         ds = jh @ dz + (h - s)
         dlam = mu / s - lam - sigma * ds
+        if ineq_active is not None:
+            dlam = jnp.where(active, dlam, 0.0)
         # A step cap: far from the solution a nearly flat cost can ask for huge steps.
         cap = jnp.minimum(1.0, o.max_step / jnp.maximum(jnp.max(jnp.abs(dz)), 1e-300))
         dz, ds, dy, dlam = cap * dz, cap * ds, cap * dy, cap * dlam
@@ -158,34 +240,74 @@ def solve(problem: Callable, z0, params, options: SolverOptions = SolverOptions(
         roundoff = 1e-12 * jnp.maximum(1.0, jnp.abs(phi0))
 
         def trial(z_t, s_newton):
-            f_t, c_t, h_t = merit_terms(z_t)
+            values, payload = ev.values(z_t)
+            f_t, c_t, h_t = split(values)
+            h_t = mask_h(h_t)
             # Slack reset: a slack may rise to meet h(z) (never below the Newton slack), so a
             # curved inequality does not count as violated where it is satisfied.
             s_t = jnp.maximum(s_newton, h_t) if m_in else s_newton
-            return merit(f_t, c_t, h_t, s_t, mu, nu), s_t, c_t
+            return merit(f_t, c_t, h_t, s_t, mu, nu), s_t, c_t, payload
 
+        def accept(phi, alpha):
+            return (phi <= phi0 + 1e-4 * alpha * slope + roundoff) & jnp.isfinite(phi)
+
+        # The full step first, then its second-order correction, then (only where both fail)
+        # the shorter steps of the ladder a_primal·2^-j: the first acceptable one is taken,
+        # the shortest one if none is; this is the step the whole ladder evaluated at once
+        # would give, at the cost of one or two trial rollouts per iteration near the optimum.
         alphas = a_primal * 0.5 ** jnp.arange(o.line_search_steps)
-        phis, s_trials, c_trials = jax.vmap(lambda a: trial(z + a * dz, s + a * ds))(alphas)
-        ok = (phis <= phi0 + 1e-4 * alphas * slope + roundoff) & jnp.isfinite(phis)
+        phi_full, s_full, c_full, pay_full = trial(z + a_primal * dz, s + a_primal * ds)
+        ok_full = accept(phi_full, a_primal)
         # Second-order correction of the full step: pull the equalities back onto c = 0
         # (avoids the Maratos effect at the curved terminal constraints).
         z_soc = z + a_primal * dz
         if m_eq:
-            z_soc = z_soc - jc.T @ jnp.linalg.solve(jc @ jc.T + 1e-14 * jnp.eye(m_eq), c_trials[0])
-        phi_soc, s_soc, _ = trial(z_soc, s + a_primal * ds)
-        soc_ok = (
-            (phi_soc <= phi0 + 1e-4 * a_primal * slope + roundoff) & jnp.isfinite(phi_soc) & ~ok[0]
+            z_soc = z_soc - jc.T @ _solve(jc @ jc.T + 1e-14 * jnp.eye(m_eq), c_full)
+        # Evaluated only where the full step failed (for a batch: if it failed anywhere).
+        (phi_soc, s_soc, pay_soc), _ = jax.lax.while_loop(
+            lambda carry: ~carry[1],
+            lambda carry: (_drop_third(trial(z_soc, s + a_primal * ds)), jnp.asarray(True)),
+            ((jnp.asarray(jnp.inf, z.dtype), s_full, pay_full), ok_full),
         )
+        soc_ok = accept(phi_soc, a_primal) & ~ok_full
 
-        pick = jnp.where(jnp.any(ok), jnp.argmax(ok), o.line_search_steps - 1)
+        best = (jnp.asarray(0), s_full, pay_full)
+        chunk = max(1, min(o.line_search_chunk, o.line_search_steps - 1))
+        if o.line_search_steps > 1:
+
+            def search(carry):
+                j0, _, found = carry
+                idx = jnp.minimum(j0 + jnp.arange(chunk), o.line_search_steps - 1)
+                a = alphas[idx]
+                phis, s_t, _, pay_t = jax.vmap(lambda a: trial(z + a * dz, s + a * ds))(a)
+                ok = accept(phis, a) & (j0 + jnp.arange(chunk) < o.line_search_steps)
+                last = j0 + chunk >= o.line_search_steps
+                first = jnp.where(jnp.any(ok), jnp.argmax(ok), chunk - 1)
+                take = jnp.any(ok) | last
+                pick = jax.tree.map(
+                    lambda new, old: jnp.where(take, new, old),
+                    (idx[first], s_t[first], jax.tree.map(lambda p: p[first], pay_t)),
+                    found,
+                )
+                return j0 + chunk, take, pick
+
+            _, _, best = jax.lax.while_loop(
+                lambda carry: ~carry[1],
+                search,
+                (jnp.asarray(1), ok_full | soc_ok, best),
+            )
+        pick, s_pick, pay_pick = best
         alpha = alphas[pick]
         z_new = jnp.where(soc_ok, z_soc, z + alpha * dz)
-        s_new = jnp.where(soc_ok, s_soc, s_trials[pick])
+        s_new = jnp.where(soc_ok, s_soc, s_pick)
+        pay_new = jax.tree.map(lambda a, b: jnp.where(soc_ok, a, b), pay_soc, pay_pick)
         y_new = y + jnp.where(soc_ok, a_primal, alpha) * dy
         # Keep λ within a factor of μ/s (IPOPT's κ_Σ safeguard), so Σ stays sane.
         lam_new = jnp.clip(lam + a_dual * dlam, mu / (1e10 * s_new), 1e10 * mu / s_new)
+        if ineq_active is not None:
+            lam_new = jnp.where(active, lam_new, 0.0)
 
-        d_new = derivatives(z_new)
+        d_new, cache_new = derivatives(z_new, pay_new)
         _, c2, h2, grad2, jc2, jh2 = d_new
         e_mu = errors(grad2, jc2, jh2, c2, h2, s_new, y_new, lam_new, mu)
         barrier_done = jnp.max(jnp.stack(e_mu)) <= 10.0 * mu
@@ -212,26 +334,27 @@ def solve(problem: Callable, z0, params, options: SolverOptions = SolverOptions(
                 e_comp,
                 d_new[0],
             )
-        return z_new, s_new, y_new, lam_new, mu_new, nu, it + 1, done, d_new
+        return z_new, s_new, y_new, lam_new, mu_new, nu, it + 1, done, d_new, cache_new
 
     def cond(state):
         return (state[6] < o.max_iterations) & ~state[7]
 
-    d0 = derivatives(z0)
+    d0, cache0 = derivatives(z0, None)
     s0 = jnp.maximum(d0[2], 1e-2)
     dtype = z0.dtype
     state = (
         z0,
         s0,
         jnp.zeros(m_eq, dtype),
-        o.mu_initial / s0,
+        jnp.where(active, o.mu_initial / s0, 0.0) if ineq_active is not None else o.mu_initial / s0,
         jnp.asarray(o.mu_initial, dtype),
         jnp.asarray(1.0, dtype),
         jnp.asarray(0),
         jnp.asarray(False),
         d0,
+        cache0,
     )
-    z, _, y, lam, _, _, it, done, d = jax.lax.while_loop(cond, body, state)
+    z, _, y, lam, _, _, it, done, d, _ = jax.lax.while_loop(cond, body, state)
     f, c, h, grad, jc, jh = d
     return NLPResult(
         z=z,
@@ -245,6 +368,217 @@ def solve(problem: Callable, z0, params, options: SolverOptions = SolverOptions(
     )
 
 
+def solve_batch(
+    problem: Callable,
+    z0,
+    params,
+    options: SolverOptions = SolverOptions(),
+    chunk_size: int = 32,
+    ineq_active=None,
+) -> NLPResult:
+    """`solve` over the leading axis of `z0` and `params`: vmapped in chunks, one after another.
+
+    Equal to `jax.vmap(solve)` problem by problem, and faster on large batches: a vmapped
+    batch iterates until its slowest member has converged, and its per-iteration arrays (the
+    states' sensitivities, n × N × (S+1) × n_x per problem) outgrow the caches. A chunk
+    iterates only until *its* slowest member is done. The batch is padded to a multiple of
+    the chunk (repeating its last problem) and the padding dropped from the result.
+    `chunk_size=0` (or ≥ the batch) is one plain vmap. Use it under `jax.jit`.
+    """
+    batch = z0.shape[0]
+    if ineq_active is None:
+        ineq_active = jnp.ones((batch, 0), bool)  # a placeholder that means "all active"
+
+    def one(z, p, act):
+        return jax.vmap(lambda z, p, a: solve(problem, z, p, options, a if a.shape[0] else None))(
+            z, p, act
+        )
+
+    if chunk_size <= 0 or chunk_size >= batch:
+        return one(z0, params, ineq_active)
+    n_chunks = -(-batch // chunk_size)
+    pad = n_chunks * chunk_size - batch
+
+    def chunked(x):
+        x = jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)]) if pad else x
+        return x.reshape(n_chunks, chunk_size, *x.shape[1:])
+
+    xs = jax.tree.map(chunked, (z0, params, ineq_active))
+    _, out = jax.lax.scan(lambda _, x: (None, one(*x)), None, xs)
+    return jax.tree.map(lambda y: y.reshape(-1, *y.shape[2:])[:batch], out)
+
+
+class _BlackBox:
+    """Derivatives of `problem(z, params)` by plain forward and forward-over-reverse AD."""
+
+    def __init__(self, problem, params):
+        self.problem, self.params = problem, params
+
+    def fch(self, z):
+        f, c, h = self.problem(z, self.params)
+        return jnp.concatenate([f[None], c, h])
+
+    def values(self, z):
+        return self.fch(z), ()
+
+    def derivatives(self, z, cache):
+        return self.fch(z), jax.jacfwd(self.fch)(z), ()
+
+    def hessian(self, z, weights, cache):
+        return jax.hessian(lambda z: weights @ self.fch(z))(z)
+
+
+class _Shooting:
+    """Exact derivatives of a `ShootingProblem` from its knot intervals (module docstring).
+
+    Notation: ξ_k = (x_k, v_k) are interval k's inputs, Ψ_k(ξ) its states (S+1, n_x),
+    J_k = ∂Ψ_k/∂ξ, and S_k = dξ_k/dz (n_x + n_v, n) the sensitivities, chained by
+    S_{k+1}[:n_x] = J_k[-1] S_k. The states' sensitivities are X_z[k, i] = J_k[i] S_k.
+
+    For a Lagrangian G(z, X(z)) with a = ∂G/∂X, the backward adjoint β_k = Σ_i J_k[i, :, :n_x]ᵀ ã_k[i],
+    ã_k = a_k plus β_{k+1} on the interval's last point, gives
+
+        ∇²G = Vᵀ ∇²_{(z,X)}G V + Σ_k S_kᵀ ∇²_ξ(ã_k · Ψ_k)(ξ_k) S_k,    V = (I; X_z),
+
+    where the first term is the curvature of the outputs (no rollout inside; only the
+    objective's when the constraints are affine in (z, X)) and the second that of the
+    dynamics, by one forward-over-reverse pass per interval with n_x + n_v tangents, all
+    intervals at once. The objective's gradient is one reverse pass through the outputs;
+    the constraints' Jacobian is forward mode through the outputs along V.
+    """
+
+    def __init__(self, problem: ShootingProblem, params, z0):
+        self.p, self.params = problem, params
+        # interval_inputs is linear: its Jacobian (N, n_v, n) is a constant.
+        self.vz = jax.jacfwd(lambda z: problem.interval_inputs(z, params))(z0)
+
+    def _out(self, z, states):
+        f, c, h = self.p.outputs(z, states, self.params)
+        return jnp.concatenate([f[None], c, h])
+
+    def _objective(self, z, states):
+        return self.p.outputs(z, states, self.params)[0]
+
+    def _constraints(self, z, states):
+        _, c, h = self.p.outputs(z, states, self.params)
+        return jnp.concatenate([c, h])
+
+    def values(self, z):
+        states = self.p.rollout(z, self.params)
+        return self._out(z, states), states
+
+    def _interval(self, k, xi, nx):
+        return self.p.interval(xi[:nx], xi[nx:], k, self.params)
+
+    @staticmethod
+    def _state_sensitivities(jac_int, sens):
+        return jnp.einsum("kiab,kbn->nkia", jac_int, sens)  # (n, N, S+1, n_x)
+
+    def derivatives(self, z, states):
+        if states is None:
+            states = self.p.rollout(z, self.params)
+        n = z.shape[0]
+        v = self.p.interval_inputs(z, self.params)
+        nx = states.shape[-1]
+        ks = jnp.arange(states.shape[0])
+        xi = jnp.concatenate([states[:, 0], v], axis=1)
+        jac_int = jax.vmap(lambda k, xi: jax.jacfwd(lambda a: self._interval(k, a, nx))(xi))(
+            ks, xi
+        )  # (N, S+1, n_x, n_x + n_v)
+
+        def chain(dx, inputs):
+            jk, vzk = inputs
+            sk = jnp.concatenate([dx, vzk], axis=0)
+            return jk[-1] @ sk, sk
+
+        _, sens = jax.lax.scan(chain, jnp.zeros((nx, n), z.dtype), (jac_int, self.vz))
+        xz = self._state_sensitivities(jac_int, sens)
+        if self.p.stage_objective is not None:
+            # The split objective's gradient: the knot part's, plus each interval's chained
+            # back through its inputs (no pass through the whole grid).
+            f = self._objective(z, states)
+            stage = lambda x, v, k: self.p.stage_objective(x, v, k, self.params)
+            gx, gv = jax.vmap(jax.grad(stage, argnums=(0, 1)))(states, v, ks)
+            g_xi = jnp.einsum("kiab,kia->kb", jac_int, gx) + jnp.pad(gv, ((0, 0), (nx, 0)))
+            grad = jax.grad(lambda z: self.p.knot_objective(z, self.params))(z) + jnp.einsum(
+                "kb,kbn->n", g_xi, sens
+            )
+        else:
+            f, f_vjp = jax.vjp(self._objective, z, states)
+            gz, gx = f_vjp(jnp.ones_like(f))
+            grad = gz + jnp.einsum("kia,nkia->n", gx, xz)
+        ch, lin = jax.linearize(self._constraints, z, states)
+        jac_ch = jax.vmap(lin)(jnp.eye(n, dtype=z.dtype), xz)  # (n, m_eq + m_in)
+        values = jnp.concatenate([f[None], ch])
+        jac = jnp.concatenate([grad[None], jac_ch.T])
+        return values, jac, (states, xi, jac_int, sens, xz)
+
+    def hessian(self, z, weights, cache):
+        states, xi, jac_int, sens, xz = cache
+        nx = states.shape[-1]
+        ks = jnp.arange(states.shape[0])
+        n = z.shape[0]
+
+        # a = ∂G/∂X for the whole Lagrangian (the constraints' multipliers weight the curvature
+        # of the dynamics even where the constraints are affine in the states).
+        _, out_vjp = jax.vjp(self._out, z, states)
+        _, a = out_vjp(weights)
+
+        split = self.p.stage_objective is not None
+        v = xi[:, nx:]
+        # Curvature of the outputs along V = (I; X_z): the objective's only, if the constraints
+        # are affine in (z, X); with a split objective, only what the knot part and the
+        # (non-affine) constraints have.
+        if split:
+            h_out = weights[0] * jax.hessian(lambda z: self.p.knot_objective(z, self.params))(z)
+            lagrangian = (
+                None
+                if self.p.affine_constraints
+                else (lambda z, x: weights[1:] @ self._constraints(z, x))
+            )
+        elif self.p.affine_constraints:
+            h_out, lagrangian = 0.0, lambda z, x: weights[0] * self._objective(z, x)
+        else:
+            h_out, lagrangian = 0.0, lambda z, x: weights @ self._out(z, x)
+        if lagrangian is not None:
+            _, hvp = jax.linearize(jax.grad(lagrangian, argnums=(0, 1)), z, states)
+            kz, kx = jax.vmap(hvp)(jnp.eye(n, dtype=z.dtype), xz)
+            h_out = h_out + kz + jnp.einsum("jkia,nkia->jn", kx, xz)
+
+        # Backward adjoint over the intervals, then each interval's weighted curvature.
+        def back(beta, inputs):
+            jk, ak = inputs
+            at = ak.at[-1].add(beta)
+            return jnp.einsum("iab,ia->b", jk[..., :nx], at), at
+
+        _, a_tilde = jax.lax.scan(back, jnp.zeros(nx, z.dtype), (jac_int, a), reverse=True)
+
+        if split:
+            stage = lambda x, v, k: self.p.stage_objective(x, v, k, self.params)
+            # ã already carries the stage terms' first derivatives (they are part of a); take
+            # them out of the weights and put the stage terms in whole, for their curvature.
+            a_tilde = a_tilde - weights[0] * jax.vmap(jax.grad(stage))(states, v, ks)
+
+            def interval_lagrangian(k, b, ak):
+                x = self._interval(k, b, nx)
+                return jnp.sum(ak * x) + weights[0] * stage(x, b[nx:], k)
+        else:
+
+            def interval_lagrangian(k, b, ak):
+                return jnp.sum(ak * self._interval(k, b, nx))
+
+        h_int = jax.vmap(lambda k, b, ak: jax.hessian(lambda b: interval_lagrangian(k, b, ak))(b))(
+            ks, xi, a_tilde
+        )
+        h_dyn = jnp.einsum("kbn,kbm->nm", sens, jnp.einsum("kbc,kcm->kbm", h_int, sens))
+        return h_out + h_dyn
+
+
+def _drop_third(values):
+    phi, s, _, payload = values
+    return phi, s, payload
+
+
 def _amax(x):
     return jnp.max(jnp.abs(x), initial=0.0)
 
@@ -253,10 +587,131 @@ def _inertia_shift(w, jc, floor):
     """Smallest δ ≥ 0 making w + δI positive definite on the null space of `jc`."""
     n = w.shape[0]
     m = jc.shape[0]
-    q, _ = jnp.linalg.qr(jc.T, mode="complete")
-    basis = q[:, m:] if m else jnp.eye(n)
+    basis = _null_space(jc) if m else jnp.eye(n, dtype=w.dtype)
     reduced = basis.T @ w @ basis
-    lowest = jnp.linalg.eigvalsh(0.5 * (reduced + reduced.T))[0]
+    sym = 0.5 * (reduced + reduced.T)
+    # A Cholesky factorisation of sym − floor·I succeeds iff the lowest eigenvalue exceeds the
+    # floor, where the shift is 0; only otherwise (for a whole vmapped batch: if any member
+    # needs it) compute the lowest eigenvalue.
+    positive = _is_positive_definite(sym - floor * jnp.eye(sym.shape[0], dtype=w.dtype))
+    lowest, _ = jax.lax.while_loop(
+        lambda carry: ~carry[1],
+        lambda carry: (_lowest_eigenvalue(sym), jnp.asarray(True)),
+        (jnp.asarray(floor, w.dtype), positive),
+    )
     # An absolute floor: scaling it by the largest diagonal entry would let one active bound
     # (Σ = λ/s → ∞) shift every other direction and turn Newton into gradient descent.
     return jnp.maximum(0.0, floor - lowest)
+
+
+# Small dense linear algebra in plain JAX. jaxlib 0.10's CPU LAPACK kernels split a batch over
+# XLA's intra-op thread pool and block on it, which deadlocks when as many of them run at once
+# as the pool has threads (e.g. one per CPU device under `jax.shard_map`, or inside concurrent
+# loop bodies); these loops over a few dozen rows vectorise over the batch instead.
+
+
+def _solve(a, b):
+    """x with a x = b: Gaussian elimination with partial pivoting."""
+    n = a.shape[0]
+    idx = jnp.arange(n)
+    ab = jnp.concatenate([a, b[:, None]], axis=1)
+
+    def eliminate(k, ab):
+        p = jnp.argmax(jnp.where(idx >= k, jnp.abs(ab[:, k]), -1.0))
+        row_k, row_p = ab[k], ab[p]
+        ab = ab.at[p].set(row_k).at[k].set(row_p)
+        factors = jnp.where(idx > k, ab[:, k] / ab[k, k], 0.0)
+        return ab - factors[:, None] * ab[k][None, :]
+
+    ab = jax.lax.fori_loop(0, n, eliminate, ab)
+
+    def substitute(i, x):
+        k = n - 1 - i
+        return x.at[k].set((ab[k, n] - ab[k, :n] @ x) / ab[k, k])
+
+    return jax.lax.fori_loop(0, n, substitute, jnp.zeros(n, ab.dtype))
+
+
+def _null_space(jc):
+    """An orthonormal basis (n, n − m) of the null space of jc (m, n), by Householder QR."""
+    m, n = jc.shape
+    idx = jnp.arange(n)
+    q, r = jnp.eye(n, dtype=jc.dtype), jc.T
+    for j in range(m):
+        x = jnp.where(idx >= j, r[:, j], 0.0)
+        alpha = -jnp.where(x[j] >= 0, 1.0, -1.0) * jnp.sqrt(x @ x)
+        v = x.at[j].add(-alpha)
+        vv = v @ v
+        beta = jnp.where(vv > 0, 2.0 / jnp.where(vv > 0, vv, 1.0), 0.0)
+        r = r - beta * jnp.outer(v, v @ r)
+        q = q - beta * jnp.outer(q @ v, v)
+    return q[:, m:]
+
+
+def _is_positive_definite(a):
+    """Whether a Cholesky factorisation of the symmetric `a` succeeds."""
+    n = a.shape[0]
+    idx = jnp.arange(n)
+
+    def step(k, carry):
+        a, ok = carry
+        d = a[k, k]
+        ok = ok & (d > 0)
+        col = jnp.where(idx > k, a[:, k], 0.0) / jnp.sqrt(jnp.where(d > 0, d, 1.0))
+        return a - jnp.outer(col, col), ok
+
+    _, ok = jax.lax.fori_loop(0, n, step, (a, jnp.asarray(True)))
+    return ok
+
+
+def _lowest_eigenvalue(a, shifts: int = 15, rounds: int = 16):
+    """The smallest eigenvalue of the symmetric `a`: Householder tridiagonalisation, then
+    Sturm-sequence multisection (`shifts` trial points per round, 16^`rounds` ≫ 2^52)."""
+    n = a.shape[0]
+    if n == 1:
+        return a[0, 0]
+    idx = jnp.arange(n)
+
+    def tridiagonalise(k, a):
+        x = jnp.where(idx > k, a[:, k], 0.0)
+        alpha = -jnp.where(x[k + 1] >= 0, 1.0, -1.0) * jnp.sqrt(x @ x)
+        v = x.at[k + 1].add(-alpha)
+        vv = v @ v
+        beta = jnp.where(vv > 0, 2.0 / jnp.where(vv > 0, vv, 1.0), 0.0)
+        p = beta * (a @ v)
+        w = p - 0.5 * beta * (p @ v) * v
+        return a - jnp.outer(v, w) - jnp.outer(w, v)
+
+    t = jax.lax.fori_loop(0, n - 2, tridiagonalise, a)
+    d = jnp.diagonal(t)
+    e = jnp.diagonal(t, 1)
+    e2 = e * e
+    radius = jnp.concatenate([jnp.abs(e), jnp.zeros(1, a.dtype)]) + jnp.concatenate(
+        [jnp.zeros(1, a.dtype), jnp.abs(e)]
+    )
+    lo, hi = jnp.min(d - radius), jnp.max(d + radius)
+    scale = jnp.maximum(jnp.maximum(jnp.abs(lo), jnp.abs(hi)), jnp.finfo(a.dtype).tiny)
+    pivmin = jnp.finfo(a.dtype).tiny * jnp.maximum(1.0, jnp.max(e2, initial=0.0))
+
+    def count_below(sigma):  # eigenvalues < σ, for each σ of a vector (Sturm count)
+        def step(i, carry):
+            q, count = carry
+            q = d[i] - sigma - jnp.where(i > 0, e2[jnp.maximum(i - 1, 0)] / q, 0.0)
+            q = jnp.where(jnp.abs(q) < pivmin, -pivmin, q)
+            return q, count + (q < 0)
+
+        init = (jnp.ones_like(sigma), jnp.zeros(sigma.shape, jnp.int32))
+        return jax.lax.fori_loop(0, n, step, init)[1]
+
+    def bisect(_, bracket):
+        lo, hi = bracket
+        sigma = lo + (hi - lo) * jnp.arange(1, shifts + 1, dtype=a.dtype) / (shifts + 1)
+        below = count_below(sigma) >= 1
+        first = jnp.argmax(below)
+        any_below = jnp.any(below)
+        new_lo = jnp.where(any_below, jnp.where(first > 0, sigma[first - 1], lo), sigma[-1])
+        new_hi = jnp.where(any_below, sigma[first], hi)
+        return new_lo, new_hi
+
+    lo, hi = jax.lax.fori_loop(0, rounds, bisect, (lo - 1e-15 * scale, hi + 1e-15 * scale))
+    return 0.5 * (lo + hi)

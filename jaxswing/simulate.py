@@ -103,33 +103,57 @@ def rollout(
     """
     n = torque_knots.shape[0]
     dt = swing_time_s / n
-    h = dt / substeps
     u_start, u_end = _interval_torque(torque_knots, interpolation)
-    frac = jnp.arange(substeps + 1) / substeps
 
     def interval(state, inputs):
         k, u0, u1 = inputs
-        t0 = k * dt
+        states = rk4_interval(vector_field, state, k * dt, dt, u0, u1, substeps, args)
+        return states[-1], states
 
-        def torque_at(s):  # s: fraction of the interval
-            return u0 + (u1 - u0) * s
+    _, states = jax.lax.scan(interval, initial_state, (jnp.arange(n), u_start, u_end))
+    return trajectory_on_grid(states, torque_knots, swing_time_s, interpolation)
 
-        def step(x, i):
-            t = t0 + i * h
-            s = i / substeps
-            ds = 1.0 / substeps
-            k1 = vector_field(t, x, torque_at(s), args)
-            k2 = vector_field(t + h / 2, x + h / 2 * k1, torque_at(s + ds / 2), args)
-            k3 = vector_field(t + h / 2, x + h / 2 * k2, torque_at(s + ds / 2), args)
-            k4 = vector_field(t + h, x + h * k3, torque_at(s + ds), args)
-            x_next = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-            return x_next, x_next
 
-        x_end, xs = jax.lax.scan(step, state, jnp.arange(substeps))
-        states = jnp.concatenate([state[None], xs], axis=0)
-        return x_end, (t0 + frac * dt, states, torque_at(frac))
+def rk4_interval(vector_field, state, t0, dt, u0, u1, substeps, args):
+    """The states (substeps + 1, n_state) of one knot interval [t0, t0 + dt] by classic RK4,
+    the torque going linearly from u0 to u1 across it (u0 = u1: zero-order hold)."""
+    h = dt / substeps
 
-    _, (t, states, torque) = jax.lax.scan(interval, initial_state, (jnp.arange(n), u_start, u_end))
+    def torque_at(s):  # s: fraction of the interval
+        return u0 + (u1 - u0) * s
+
+    def step(x, i):
+        t = t0 + i * h
+        s = i / substeps
+        ds = 1.0 / substeps
+        k1 = vector_field(t, x, torque_at(s), args)
+        k2 = vector_field(t + h / 2, x + h / 2 * k1, torque_at(s + ds / 2), args)
+        k3 = vector_field(t + h / 2, x + h / 2 * k2, torque_at(s + ds / 2), args)
+        k4 = vector_field(t + h, x + h * k3, torque_at(s + ds), args)
+        x_next = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        return x_next, x_next
+
+    _, xs = jax.lax.scan(step, state, jnp.arange(substeps))
+    return jnp.concatenate([state[None], xs], axis=0)
+
+
+def interval_torques(torque_knots, interpolation: str = "zoh"):
+    """The inputs of each knot interval, (N, 1) for `"zoh"` and (N, 2) (start, end) for
+    `"linear"`: what `rk4_interval` needs, and linear in the knots."""
+    u_start, u_end = _interval_torque(torque_knots, interpolation)
+    if interpolation == "zoh":
+        return u_start[:, None]
+    return jnp.stack([u_start, u_end], axis=1)
+
+
+def trajectory_on_grid(states, torque_knots, swing_time_s, interpolation: str = "zoh"):
+    """The `Trajectory` of states (N, S+1, n_state) computed on `rollout`'s grid."""
+    n, s1 = states.shape[:2]
+    frac = jnp.arange(s1) / (s1 - 1)
+    dt = swing_time_s / n
+    u_start, u_end = _interval_torque(torque_knots, interpolation)
+    t = jnp.arange(n)[:, None] * dt + frac[None, :] * dt
+    torque = u_start[:, None] + (u_end - u_start)[:, None] * frac[None, :]
     return Trajectory(t=t, state=states, torque_nm=torque)
 
 

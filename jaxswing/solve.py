@@ -18,10 +18,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import nlp
-from .costs import COSTS, exact_costs, surrogate_costs
+from .costs import COSTS, exact_costs, knot_costs, stage_costs, surrogate_costs
 from .params import N_KNOTS, LegParams, SwingTask, swing_task
 from .pendulum import pendulum_vector_field
-from .simulate import rollout
+from .simulate import interval_torques, rk4_interval, rollout, trajectory_on_grid
 
 
 @dataclasses.dataclass(frozen=True)
@@ -74,8 +74,11 @@ def _field(t, x, u, leg, linearised):
 
 def _problem(z, p, config):
     """(objective, terminal residuals, inequalities) of one pendulum problem, one rollout."""
+    return _outputs(z, trajectory_of(z[:-1], p, config), p)
+
+
+def _outputs(z, traj, p):
     u, t = z[:-1], z[-1]
-    traj = trajectory_of(u, p, config)
     peak_weight = p.cost_weights[COSTS.index("peak")]
     objective = (
         p.cost_weights @ surrogate_costs(u, t, traj, p.leg, p.task) + (1 - peak_weight) * t**2
@@ -91,6 +94,44 @@ def _problem(z, p, config):
         ]
     )
     return objective, traj.final_state - target, inequality
+
+
+def shooting_problem(config: DiscreteConfig = DiscreteConfig()) -> nlp.ShootingProblem:
+    """`_problem` with its knot-interval structure exposed, for the solver's structured
+    derivatives (`nlp.ShootingProblem`): the same function, far cheaper Hessians."""
+
+    def interval(x, v, k, p):
+        field = functools.partial(_field, linearised=config.linearised)
+        dt = p.task.swing_time_s / config.n_knots
+        return rk4_interval(field, x, k * dt, dt, v[0], v[-1], config.substeps, p.leg)
+
+    def initial_state(p):
+        return jnp.stack([jnp.asarray(p.task.theta0_rad, float), jnp.zeros(())])
+
+    def outputs(z, states, p):
+        traj = trajectory_on_grid(states, z[:-1], p.task.swing_time_s, config.interpolation)
+        return _outputs(z, traj, p)
+
+    def knot_objective(z, p):
+        peak_weight = p.cost_weights[COSTS.index("peak")]
+        costs = knot_costs(z[:-1], z[-1], p.leg, p.task)
+        return p.cost_weights @ costs + (1 - peak_weight) * z[-1] ** 2
+
+    def stage_objective(states, v, k, p):
+        frac = jnp.arange(config.substeps + 1) / config.substeps
+        torque = v[0] + (v[-1] - v[0]) * frac
+        h = p.task.swing_time_s / (config.n_knots * config.substeps)
+        return p.cost_weights @ stage_costs(torque, states[:, 1], h, p.leg, p.task)
+
+    return nlp.ShootingProblem(
+        interval=interval,
+        initial_state=initial_state,
+        interval_inputs=lambda z, p: interval_torques(z[:-1], config.interpolation),
+        outputs=outputs,
+        affine_constraints=True,
+        knot_objective=knot_objective,
+        stage_objective=stage_objective,
+    )
 
 
 def initial_guess(problem: PendulumProblem, config: DiscreteConfig = DiscreteConfig()):
@@ -113,7 +154,7 @@ def batch_solver(
     config: DiscreteConfig = DiscreteConfig(), options: nlp.SolverOptions = nlp.SolverOptions()
 ):
     """A jitted solver for a batch of `PendulumProblem`s (leading axis on every leaf)."""
-    problem = functools.partial(_problem, config=config)
+    problem = shooting_problem(config)
 
     def one(p):
         return nlp.solve(problem, initial_guess(p, config), p, options)

@@ -1,0 +1,128 @@
+"""The interior-point solver's parts: structured shooting derivatives equal the black box's,
+chunked batches equal one vmap, and the small dense linear algebra equals numpy's."""
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxswing import nlp
+from jaxswing.costs import COSTS
+from jaxswing.solve import (
+    DiscreteConfig,
+    _problem,
+    batch_solver,
+    initial_guess,
+    pendulum_problem,
+    shooting_problem,
+    stack_problems,
+)
+
+
+def _relative(a, b):
+    a, b = np.asarray(a), np.asarray(b)
+    return float(np.max(np.abs(a - b)) / max(np.max(np.abs(a)), 1e-300))
+
+
+@functools.partial(jax.jit, static_argnums=(0, 1))
+def _both(black_box, shooting, z, params, weights):
+    a, b = nlp._BlackBox(black_box, params), nlp._Shooting(shooting, params, z)
+    va, ja, _ = a.derivatives(z, None)
+    vb, jb, cache = b.derivatives(z, None)
+    return (va, ja, a.hessian(z, weights, None)), (vb, jb, b.hessian(z, weights, cache))
+
+
+@pytest.mark.parametrize("interpolation", ["zoh", "linear"])
+@pytest.mark.parametrize("positive_work", [False, True])
+def test_pendulum_shooting_derivatives_equal_the_black_box(interpolation, positive_work):
+    config = DiscreteConfig(substeps=8, interpolation=interpolation)
+    black_box = functools.partial(_problem, config=config)
+    shooting = shooting_problem(config)
+    for cost in COSTS:
+        p = pendulum_problem(cost, positive_work, 0.9)
+        # Off the start point, so that every term (and every constraint row) is generic.
+        z = initial_guess(p, config) + 0.3 * jnp.sin(1.7 * jnp.arange(config.n_knots + 1.0))
+        m = 1 + sum(x.shape[0] for x in black_box(z, p)[1:])
+        weights = jnp.concatenate([jnp.ones(1), jnp.linspace(-2.0, 3.0, m - 1)])
+        (va, ja, ha), (vb, jb, hb) = _both(black_box, shooting, z, p, weights)
+        assert _relative(va, vb) < 1e-13, cost
+        assert _relative(ja, jb) < 1e-12, cost
+        assert _relative(ha, hb) < 1e-11, cost
+        np.testing.assert_allclose(hb, hb.T, atol=1e-12 * np.max(np.abs(hb)))
+
+
+def test_shooting_solve_equals_black_box_solve():
+    config = DiscreteConfig(substeps=10)
+    problems = stack_problems(
+        [pendulum_problem(c, pw, k) for c, pw, k in [("rms", True, 0.8), ("peak", False, 1.2)]]
+    )
+    black_box = functools.partial(_problem, config=config)
+
+    def plain(p):
+        return nlp.solve(black_box, initial_guess(p, config), p)
+
+    a = jax.device_get(jax.jit(jax.vmap(plain))(problems))
+    b = jax.device_get(batch_solver(config)(problems))
+    assert np.all(a.converged) and np.all(b.converged)
+    np.testing.assert_allclose(b.z, a.z, rtol=1e-7, atol=1e-7)
+    np.testing.assert_allclose(b.objective, a.objective, rtol=1e-9)
+
+
+def test_solve_batch_in_chunks_equals_one_vmap():
+    config = DiscreteConfig(substeps=6)
+    cases = [
+        ("rms", False, 0.8),
+        ("jerk", True, 1.0),
+        ("peak", True, 1.2),
+        ("rms", True, 0.9),
+        ("energy", False, 1.1),
+    ]
+    problems = stack_problems([pendulum_problem(c, pw, k) for c, pw, k in cases])
+    z0 = jax.vmap(lambda p: initial_guess(p, config))(problems)
+    problem = shooting_problem(config)
+    whole = jax.jit(lambda z, p: nlp.solve_batch(problem, z, p, chunk_size=0))(z0, problems)
+    chunks = jax.jit(lambda z, p: nlp.solve_batch(problem, z, p, chunk_size=2))(z0, problems)
+    whole, chunks = jax.device_get((whole, chunks))
+    assert chunks.z.shape == whole.z.shape == (5, config.n_knots + 1)
+    np.testing.assert_array_equal(chunks.iterations, whole.iterations)
+    np.testing.assert_allclose(chunks.z, whole.z, rtol=0, atol=1e-12)
+
+
+def test_dense_linear_algebra_equals_numpy():
+    rng = np.random.default_rng(3)
+    for n in (1, 2, 7, 21):
+        a = rng.normal(size=(n, n))
+        b = rng.normal(size=n)
+        np.testing.assert_allclose(
+            nlp._solve(jnp.asarray(a), jnp.asarray(b)),
+            np.linalg.solve(a, b),
+            rtol=1e-10,
+            atol=1e-10,
+        )
+        sym = a + a.T
+        assert abs(
+            float(nlp._lowest_eigenvalue(jnp.asarray(sym))) - np.linalg.eigvalsh(sym)[0]
+        ) < 1e-12 * max(1.0, np.abs(sym).max())
+        assert bool(nlp._is_positive_definite(jnp.asarray(sym))) == (np.linalg.eigvalsh(sym)[0] > 0)
+        spd = a @ a.T + 1e-3 * np.eye(n)
+        assert bool(nlp._is_positive_definite(jnp.asarray(spd)))
+    jc = rng.normal(size=(2, 9))
+    basis = np.asarray(nlp._null_space(jnp.asarray(jc)))
+    assert basis.shape == (9, 7)
+    np.testing.assert_allclose(jc @ basis, 0.0, atol=1e-13)
+    np.testing.assert_allclose(basis.T @ basis, np.eye(7), atol=1e-13)
+
+
+def test_inertia_shift_makes_the_reduced_hessian_positive_definite():
+    rng = np.random.default_rng(4)
+    a = rng.normal(size=(8, 8))
+    w = jnp.asarray(a + a.T)
+    jc = jnp.asarray(rng.normal(size=(2, 8)))
+    delta = float(nlp._inertia_shift(w, jc, 1e-8))
+    basis = np.asarray(nlp._null_space(jc))
+    lowest = np.linalg.eigvalsh(basis.T @ (np.asarray(w) + delta * np.eye(8)) @ basis)[0]
+    assert delta > 0 and abs(lowest - 1e-8) < 1e-9
+    spd = jnp.asarray(a @ a.T + np.eye(8))
+    assert float(nlp._inertia_shift(spd, jc, 1e-8)) == 0.0
