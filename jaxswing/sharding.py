@@ -1,0 +1,137 @@
+"""Spread a batch over every JAX device: pad, shard the leading axis, run, unpad.
+
+Every batched computation of jaxswing (`solve.batch_solver`, `assist.batch_solver`, a
+Monte-Carlo population, a frequency × weight grid) maps a function over the leading axis of
+a pytree of arrays, problem by problem. [`shard_map_batch`][] runs such a function on all
+devices at once: the batch is padded to a multiple of the device count (repeating its last
+entry), its leading axis split over a one-axis `jax.sharding.Mesh` ("batch") with a
+`NamedSharding`, the function applied to each device's block by `jax.shard_map` (so that
+each device's while loops stop when *its* problems have converged, with no cross-device
+traffic), and the padding dropped from the result. On one device it is the plain call.
+
+    from jaxswing import sharding
+    res = sharding.shard_map_batch(batch_solver(config, options), batch)
+
+Results are identical to the unsharded call: the problems are independent and every device
+runs the same compiled program on its rows (tests/test_sharding.py checks it on two CPU
+devices, made with `XLA_FLAGS=--xla_force_host_platform_device_count=2`; that flag also lets
+a multi-core CPU run one block per core).
+
+**Several machines.** Call `jax.distributed.initialize()` (coordinator address, process
+count and id, or the cluster's environment) at the start of every process, before any other
+JAX call; `jax.devices()` then lists the devices of all processes and the same script runs
+unchanged: every process builds the same whole batch (a sweep's grid is cheap to build), each
+contributes the rows its own devices hold (`jax.make_array_from_callback`), and the result
+is gathered back to every process (`multihost_utils.process_allgather`).
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding
+from jax.sharding import PartitionSpec as P
+
+AXIS = "batch"
+
+
+def batch_mesh(devices=None) -> Mesh:
+    """A one-axis mesh named "batch" over `devices` (default: all devices of all processes)."""
+    devices = jax.devices() if devices is None else list(devices)
+    return Mesh(np.asarray(devices), (AXIS,))
+
+
+def batch_size(tree) -> int:
+    """The common leading-axis length of a pytree's leaves."""
+    sizes = {np.shape(x)[0] for x in jax.tree.leaves(tree)}
+    if len(sizes) != 1:
+        raise ValueError(f"leaves disagree on the batch size: {sorted(sizes)}")
+    return sizes.pop()
+
+
+def pad_batch(tree, multiple: int):
+    """Pad every leaf's leading axis to a multiple of `multiple` by repeating its last row.
+
+    **Returns:** `(padded, n)` with n the original batch size.
+    """
+    n = batch_size(tree)
+    pad = -n % multiple
+
+    def one(x):
+        if not pad:
+            return x
+        x = jnp.asarray(x)
+        return jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)])
+
+    return jax.tree.map(one, tree), n
+
+
+def unpad_batch(tree, n: int):
+    """The first `n` rows of every leaf."""
+    return jax.tree.map(lambda x: x[:n], tree)
+
+
+def shard_batch(tree, mesh: Mesh | None = None):
+    """Pad `tree` to a multiple of the mesh size and lay its leading axis over the devices.
+
+    **Returns:** `(sharded, n)`: arrays with a `NamedSharding(mesh, P("batch"))` and the
+    original batch size (for [`unpad_batch`][]).
+    """
+    mesh = batch_mesh() if mesh is None else mesh
+    padded, n = pad_batch(tree, mesh.size)
+    sharding = NamedSharding(mesh, P(AXIS))
+    if jax.process_count() == 1:
+        return jax.device_put(padded, sharding), n
+
+    def global_array(x):
+        x = np.asarray(x)  # every process holds the whole batch; each gives its devices' rows
+        return jax.make_array_from_callback(x.shape, sharding, lambda index: x[index])
+
+    return jax.tree.map(global_array, padded), n
+
+
+def shard_map_batch(fn: Callable, *batches, mesh: Mesh | None = None):
+    """`fn(*batches)` for a row-wise `fn`, with the rows spread over all devices.
+
+    **Arguments:**
+    - `fn`: maps pytrees of arrays with a common leading batch axis to a pytree with the same
+      leading axis, each output row depending only on the same input row (a vmapped solver).
+      It may be jitted already.
+    - `*batches`: its arguments.
+    - `mesh`: a one-axis mesh named "batch" (default [`batch_mesh`][]()).
+
+    **Returns:** what `fn(*batches)` returns, unpadded (on every process, for several).
+    """
+    mesh = batch_mesh() if mesh is None else mesh
+    if mesh.size == 1:
+        return fn(*batches)
+    sharded, n = shard_batch(batches, mesh)
+    out = sharded_function(fn, len(batches), mesh)(*sharded)
+    if jax.process_count() > 1:
+        from jax.experimental import multihost_utils
+
+        out = multihost_utils.process_allgather(out, tiled=True)
+    return unpad_batch(out, n)
+
+
+def sharded_function(fn: Callable, n_args: int = 1, mesh: Mesh | None = None):
+    """The jitted `fn` applied blockwise on every device (`jax.shard_map`), cached.
+
+    Its inputs are [`shard_batch`][]'s output (padded, laid over the mesh); its outputs keep
+    that layout and padding. `.lower(...).compile()` works on it, for timing the compile.
+    """
+    return _sharded(fn, batch_mesh() if mesh is None else mesh, n_args)
+
+
+@functools.lru_cache(maxsize=64)
+def _sharded(fn, mesh, n_args):
+    # check_vma=False: fn's internals (while loops, scans) need no replication checks; each
+    # device's block is independent.
+    mapped = jax.shard_map(
+        fn, mesh=mesh, in_specs=(P(AXIS),) * n_args, out_specs=P(AXIS), check_vma=False
+    )
+    return jax.jit(mapped)

@@ -1,0 +1,84 @@
+"""Sharding a batch over devices: identical results, padding undone."""
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxswing import sharding
+
+ROOT = Path(__file__).resolve().parents[1]
+
+SCRIPT = textwrap.dedent(
+    """
+    import json
+    import jax
+    import numpy as np
+    import jaxswing
+    from jaxswing import sharding
+    from jaxswing.solve import DiscreteConfig, batch_solver, pendulum_problem, stack_problems
+
+    assert jax.device_count() == 2, jax.devices()
+    # 5 problems: an odd batch, so that padding to the device count is exercised.
+    cases = [("rms", False, 0.8), ("rms", True, 0.9), ("peak", True, 1.1), ("jerk", False, 1.2),
+             ("rms", True, 1.3)]
+    batch = stack_problems([pendulum_problem(c, pw, k) for c, pw, k in cases])
+    solver = batch_solver(DiscreteConfig(substeps=10))
+    plain = jax.device_get(solver(batch))
+    laid_out, n = sharding.shard_batch(batch)
+    devices = sorted({d.id for d in laid_out.task.swing_time_s.sharding.device_set})
+    rows = [s.data.shape[0] for s in laid_out.task.swing_time_s.addressable_shards]
+    sharded = jax.device_get(sharding.shard_map_batch(solver, batch))
+    out = {"devices": devices, "rows": rows, "n": n, "shape": list(np.shape(sharded.z))}
+    for name in ("z", "objective", "eq_multipliers", "ineq_multipliers", "max_violation"):
+        a, b = np.asarray(getattr(plain, name)), np.asarray(getattr(sharded, name))
+        out[name] = float(np.max(np.abs(a - b) / np.maximum(1.0, np.abs(a))))
+    out["iterations_equal"] = bool(np.array_equal(plain.iterations, sharded.iterations))
+    out["converged_equal"] = bool(np.array_equal(plain.converged, sharded.converged))
+    out["all_converged"] = bool(np.all(plain.converged))
+    print(json.dumps(out))
+    """
+)
+
+
+def test_sharded_pendulum_batch_equals_unsharded_on_two_cpu_devices():
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    proc = subprocess.run(
+        [sys.executable, "-c", SCRIPT],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        env=env,
+        timeout=600,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert out["devices"] == [0, 1] and out["rows"] == [3, 3] and out["n"] == 5  # padded, split
+    assert out["shape"] == [5, 21]  # padding removed
+    assert out["all_converged"] and out["iterations_equal"] and out["converged_equal"]
+    for name in ("z", "objective", "eq_multipliers", "ineq_multipliers", "max_violation"):
+        assert out[name] <= 1e-12, (name, out[name])
+
+
+def test_one_device_is_the_plain_call():
+    fn = jax.jit(jax.vmap(lambda x: jnp.sin(x) * 2.0))
+    x = jnp.linspace(0.0, 1.0, 7)
+    one = sharding.batch_mesh(jax.devices()[:1])
+    np.testing.assert_array_equal(sharding.shard_map_batch(fn, x, mesh=one), fn(x))
+
+
+def test_pad_and_unpad():
+    tree = {"a": jnp.arange(5.0), "b": jnp.arange(10.0).reshape(5, 2)}
+    padded, n = sharding.pad_batch(tree, 4)
+    assert n == 5 and padded["a"].shape == (8,) and padded["b"].shape == (8, 2)
+    np.testing.assert_array_equal(padded["a"][5:], [4.0, 4.0, 4.0])  # the last row repeated
+    back = sharding.unpad_batch(padded, n)
+    np.testing.assert_array_equal(back["b"], tree["b"])
+    same, m = sharding.pad_batch(tree, 5)
+    assert m == 5 and same["a"].shape == (5,)
