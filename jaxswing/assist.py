@@ -35,13 +35,14 @@ from .leg import (
     DEFAULT_SUBSTEPS,
     OMEGA,
     MuscleLeg,
+    bio_torque,
     bio_torque_of,
     initial_state,
     leg_vector_field,
     swing_report,
 )
 from .params import N_KNOTS, _pytree
-from .simulate import rollout
+from .simulate import rk4_interval, rollout, trajectory_on_grid
 
 WEIGHTS = (0.9, 0.99, 0.995, 0.999, 0.9995, 0.9999)
 DEFAULT_W = 0.995
@@ -86,14 +87,50 @@ class Eq3Problem:
 
 
 def _problem(z, p: Eq3Problem, substeps):
-    traj = assisted_swing(p.model, z, substeps)
+    return _outputs(z, assisted_swing(p.model, z, substeps), p)
+
+
+def _outputs(z, traj, p: Eq3Problem):
     tau_b = bio_torque_of(traj, p.model)
-    dt = p.model.controller.swing_time_s / z.shape[0]
-    objective = (p.w * traj.integral(tau_b**2) + (1 - p.w) * (z @ z) / dt) / p.scale
+    objective = (p.w * traj.integral(tau_b**2) + _motor_term(z, p)) / p.scale
     theta_end = traj.final_state[0]
     swing = theta_end - (p.model.controller.thetaT_rad - math.radians(SWING_MARGIN_DEG))
     inequality = jnp.concatenate([jnp.where(p.positive_work > 0.5, z, 1.0), swing[None]])
     return objective, jnp.zeros(0), inequality
+
+
+def _motor_term(z, p: Eq3Problem):
+    dt = p.model.controller.swing_time_s / z.shape[0]
+    return (1 - p.w) * (z @ z) / dt
+
+
+def shooting_problem(
+    substeps: int = DEFAULT_SUBSTEPS, n_knots: int = N_KNOTS
+) -> nlp.ShootingProblem:
+    """`_problem` with its knot intervals exposed (`nlp.ShootingProblem`): the same function,
+    with ∫τ_b² dt split interval by interval for the solver's structured Hessian."""
+
+    def interval(x, v, k, p):
+        dt = p.model.controller.swing_time_s / n_knots
+        return rk4_interval(assisted_vector_field, x, k * dt, dt, v[0], v[0], substeps, p.model)
+
+    def outputs(z, states, p):
+        return _outputs(z, trajectory_on_grid(states, z, p.model.controller.swing_time_s), p)
+
+    def stage_objective(states, v, k, p):
+        h = p.model.controller.swing_time_s / (n_knots * substeps)
+        tau_b = bio_torque(states, p.model)
+        return p.w * jnp.sum(0.5 * h * (tau_b[1:] ** 2 + tau_b[:-1] ** 2)) / p.scale
+
+    return nlp.ShootingProblem(
+        interval=interval,
+        initial_state=lambda p: initial_state(p.model),
+        interval_inputs=lambda z, p: z[:, None],
+        outputs=outputs,
+        affine_constraints=True,
+        knot_objective=lambda z, p: _motor_term(z, p) / p.scale,
+        stage_objective=stage_objective,
+    )
 
 
 @functools.cache
@@ -101,7 +138,7 @@ def batch_solver(
     substeps: int = DEFAULT_SUBSTEPS, n_knots: int = N_KNOTS, options=nlp.SolverOptions()
 ):
     """A jitted, vmapped eq. 3 solver over a batch of `Eq3Problem`s."""
-    problem = functools.partial(_problem, substeps=substeps)
+    problem = shooting_problem(substeps, n_knots)
 
     def one(p):
         z0 = jnp.full(n_knots, 0.5)  # strictly inside τ ≥ 0, small enough to keep the swing

@@ -7,7 +7,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxswing.assist import eq3_cost, eq3_terms, solve_eq3
+from jaxswing import nlp
+from jaxswing.assist import Eq3Problem, _problem, eq3_cost, eq3_terms, shooting_problem, solve_eq3
 from jaxswing.leg import calibrate
 
 WEIGHTS = (0.0, 0.99, 0.995, 0.999)
@@ -38,6 +39,33 @@ def test_gradient_matches_finite_differences(calibrated):
         e = jnp.zeros(20).at[i].set(1e-5)
         fd = (cost(u + e) - cost(u - e)) / 2e-5
         assert abs(float(g[i]) - float(fd)) <= 1e-5 * float(jnp.max(jnp.abs(g)))
+
+
+def test_shooting_derivatives_equal_the_black_box(calibrated):
+    """The structured derivatives the solver uses (per-interval Jacobians and Hessians, the
+    ∫τ_b² split interval by interval) equal plain AD through the whole swing."""
+    substeps = 10
+    model = calibrated[0]
+    scale = eq3_terms(model, jnp.zeros(20), substeps)[0]
+    # The swing amplifies round-off: at some torques two evaluation orders of the same rollout
+    # already differ by 1e-8 in the cost, so derivatives can agree only to about that (a
+    # wrong chain rule is wrong by O(1)).
+    z = 2.0 * jnp.cos(jnp.arange(20.0) / 6.0)
+    weights = jnp.concatenate([jnp.ones(1), jnp.linspace(-1.0, 2.0, 21)])
+
+    @jax.jit
+    def both(z, p):
+        a = nlp._BlackBox(lambda z, p: _problem(z, p, substeps), p)
+        b = nlp._Shooting(shooting_problem(substeps), p, z)
+        va, ja, _ = a.derivatives(z, None)
+        vb, jb, cache = b.derivatives(z, None)
+        return (va, ja, a.hessian(z, weights, None)), (vb, jb, b.hessian(z, weights, cache))
+
+    for pw in (0.0, 1.0):
+        p = Eq3Problem(model=model, w=0.995, positive_work=pw, scale=scale)
+        for x, y in zip(*both(z, p)):
+            x, y = np.asarray(x), np.asarray(y)
+            assert np.max(np.abs(x - y)) <= 1e-7 * np.max(np.abs(x))
 
 
 def test_vmap_equals_loop(calibrated):
