@@ -64,6 +64,8 @@ class SolverOptions:
     max_step: float = 10.0
     debug: bool = False
     line_search_chunk: int = 4  # shorter steps tried at once once the full step and SOC fail
+    damping_after: int = 4  # a step cut to 2^-damping_after or shorter damps the next Hessian
+    damping_min: float = 1e-6  # the first damping, relative to the Hessian's largest diagonal
 
 
 @dataclasses.dataclass(frozen=True)
@@ -204,12 +206,16 @@ def solve(
         return jnp.minimum(1.0, jnp.min(ratio, initial=jnp.inf))
 
     def body(state):
-        z, s, y, lam, mu, nu, it, _, d, cache = state
+        z, s, y, lam, mu, nu, it, _, d, cache, rho = state
         f, c, h, grad, jc, jh = d
         # Newton step on the perturbed KKT conditions, condensed to (dz, dy).
         sigma = lam / s
         weights = jnp.concatenate([jnp.ones(1, z.dtype), -y, -lam])
-        w = ev.hessian(z, weights, cache) + jh.T @ (sigma[:, None] * jh)
+        hl = ev.hessian(z, weights, cache)
+        # Levenberg-style damping after short steps (`rho`, below), relative to the Lagrangian's
+        # curvature (not the barrier's, which is huge along active bounds).
+        damping = rho * jnp.maximum(jnp.max(jnp.abs(jnp.diagonal(hl))), o.inertia_floor)
+        w = hl + jh.T @ (sigma[:, None] * jh) + damping * jnp.eye(n)
         w = w + _inertia_shift(w, jc, o.inertia_floor) * jnp.eye(n)
         rhs = -grad + jc.T @ y + jh.T @ (mu / s - sigma * (h - s))
         if m_eq:
@@ -334,7 +340,16 @@ def solve(
                 e_comp,
                 d_new[0],
             )
-        return z_new, s_new, y_new, lam_new, mu_new, nu, it + 1, done, d_new, cache_new
+        # A step the line search cut to α ≤ 2^-4 of the boundary step means the quadratic model
+        # is far off along dz: damp the next Hessian, ×10 for each such step, and undamp once
+        # full steps are accepted again. Newton's endgame is unchanged.
+        short = ~(ok_full | soc_ok) & (pick >= o.damping_after)
+        rho_new = jnp.where(
+            short,
+            jnp.clip(10.0 * rho, o.damping_min, 1e6),
+            jnp.where(ok_full | soc_ok, jnp.where(rho > o.damping_min, 0.1 * rho, 0.0), rho),
+        )
+        return z_new, s_new, y_new, lam_new, mu_new, nu, it + 1, done, d_new, cache_new, rho_new
 
     def cond(state):
         return (state[6] < o.max_iterations) & ~state[7]
@@ -353,8 +368,9 @@ def solve(
         jnp.asarray(False),
         d0,
         cache0,
+        jnp.asarray(0.0, dtype),
     )
-    z, _, y, lam, _, _, it, done, d, _ = jax.lax.while_loop(cond, body, state)
+    z, _, y, lam, _, _, it, done, d, _, _ = jax.lax.while_loop(cond, body, state)
     f, c, h, grad, jc, jh = d
     return NLPResult(
         z=z,
