@@ -144,8 +144,26 @@ def _piecewise_linear(theta, xp, fp):
     return slope * (theta - x0) + f0
 
 
-@functools.partial(jax.jit, static_argnames=("family",))
-def family_torque(family: str, params, angle_deg, swing_deg=DEFAULT_SWING_DEG):
+def _softplus_ramp(x, width):
+    """max(x, 0) rounded over `width`: width·softplus(x/width)."""
+    return width * jax.nn.softplus(x / width)
+
+
+def _piecewise_linear_smoothed(theta, xp, fp, width):
+    """`_piecewise_linear` with each interior kink rounded by a softplus of `width` (deg):
+    f₀ + s₀(θ − x₀) + Σᵢ (sᵢ − sᵢ₋₁)·w·softplus((θ − xᵢ)/w). It differs from the exact
+    interpolation by at most w·ln 2·|Δs| near a kink, and its curvature no longer jumps
+    when a kink crosses an integrator step, which is what stalls Newton's method."""
+    dx = jnp.diff(xp)
+    slopes = jnp.diff(fp) / jnp.where(dx > 0, dx, 1.0)
+    ramps = _softplus_ramp(theta[..., None] - xp[1:-1], width)
+    return fp[0] + slopes[0] * (theta - xp[0]) + ramps @ jnp.diff(slopes)
+
+
+@functools.partial(jax.jit, static_argnames=("family", "smoothing_deg"))
+def family_torque(
+    family: str, params, angle_deg, swing_deg=DEFAULT_SWING_DEG, smoothing_deg: float = 0.0
+):
     """Torque (N·m) of a family profile at hip angle `angle_deg` (deg), in JAX.
 
     **Arguments:**
@@ -154,6 +172,9 @@ def family_torque(family: str, params, angle_deg, swing_deg=DEFAULT_SWING_DEG):
     - `params`: parameter vector in `param_names(family)` order (N·m and deg).
     - `angle_deg`: scalar or array of angles; clipped to the swing first, as the bridge does.
     - `swing_deg`: (start, end) of the forward swing, the fixed end anchors.
+    - `smoothing_deg`: 0 (the default) for the exact profile that is exported and played;
+      > 0 rounds the piecewise-linear kinks (`_piecewise_linear_smoothed`) and the clip to
+      the swing over that angle (for optimisation only).
 
     **Returns:** torque with the shape of `angle_deg`. Differentiable w.r.t. `params` and
     `angle_deg` everywhere (finite one-sided derivatives at the knots).
@@ -161,19 +182,28 @@ def family_torque(family: str, params, angle_deg, swing_deg=DEFAULT_SWING_DEG):
     _check_family(family)
     params = jnp.asarray(params, dtype=float)
     start, end = (jnp.asarray(s, dtype=float) for s in swing_deg)
-    theta = jnp.clip(jnp.asarray(angle_deg, dtype=float), start, end)
+    theta = jnp.asarray(angle_deg, dtype=float)
+    if smoothing_deg > 0:  # a soft clip: the hard one is a kink where the leg leaves the swing
+        ramp = functools.partial(_softplus_ramp, width=smoothing_deg)
+        theta = theta - ramp(theta - end) + ramp(start - theta)
+    else:
+        theta = jnp.clip(theta, start, end)
     if family == "pkk":
         v1, v2, s, w = params[0], params[1], params[2], params[3]
         return v1 + (v2 - v1) * 0.5 * (1.0 + jnp.tanh((theta - s) / w))
     n_torque = len(TORQUE_NAMES[family])
     xp = jnp.concatenate([start[None], params[n_torque:], end[None]])
+    if smoothing_deg > 0:
+        return _piecewise_linear_smoothed(theta, xp, params[:n_torque], smoothing_deg)
     return _piecewise_linear(theta, xp, params[:n_torque])
 
 
-@functools.partial(jax.jit, static_argnames=("family",))
-def family_torque_rad(family: str, params, angle_rad, swing_deg=DEFAULT_SWING_DEG):
+@functools.partial(jax.jit, static_argnames=("family", "smoothing_deg"))
+def family_torque_rad(
+    family: str, params, angle_rad, swing_deg=DEFAULT_SWING_DEG, smoothing_deg: float = 0.0
+):
     """[`family_torque`][] at an angle in radians (the simulation's unit)."""
-    return family_torque(family, params, jnp.degrees(angle_rad), swing_deg)
+    return family_torque(family, params, jnp.degrees(angle_rad), swing_deg, smoothing_deg)
 
 
 def forward_gate(omega_rad_s, width_rad_s: float = FORWARD_GATE_WIDTH_RAD_S):

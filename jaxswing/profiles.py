@@ -20,7 +20,7 @@ from .export import default_limits, export_profile, profile_document, profile_na
 from .fit import fit_trajectories
 from .leg import calibrate
 from .params import natural_frequency
-from .reoptimise import reoptimise
+from .reoptimise import SMOOTHING_DEG, reoptimise
 from .solve import pendulum_problem, solve_pendulum, trajectory_of
 from .validate import N_SUBJECTS, paired_significance, perturbed_subjects, population_rms_bio_torque
 
@@ -135,6 +135,8 @@ def run(freqs, out, smoke, progress, summary=None):
                     "converged": r["converged"],
                     "iterations": r["iterations"],
                     "dual_infeasibility": r["dual_infeasibility"],
+                    "eq3_cost": r["eq3_cost"],
+                    "eq3_cost_smoothed": r["eq3_cost_smoothed"],
                     "file": str(path.relative_to(out)),
                 }
             )
@@ -322,12 +324,20 @@ def write_report(summary, out):
                 "(the paper reports all)."
             ),
             (
-                f"- Re-optimisations converged to tolerance: {conv} of {len(entries)}; the others "
-                "are the iterate after the stage's Newton budget (largest remaining gradient of "
-                f"the Lagrangian {max([e['dual_infeasibility'] for e in entries]):.1e} on an O(1) "
-                "objective), marked `converged: false` in summary.json and still validated and "
-                "exported. The family torques are piecewise linear in angle, so the objective's "
-                "curvature jumps as an anchor crosses a grid angle, which slows Newton's endgame."
+                f"- Re-optimisations converged to tolerance: {conv} of {len(entries)}"
+                + (
+                    "; the others are the iterate after the stage's Newton budget (largest "
+                    "remaining gradient of the Lagrangian "
+                    f"{max([e['dual_infeasibility'] for e in entries]):.1e} on an O(1) objective), "
+                    "marked `converged: false` in summary.json and still validated and exported"
+                    if conv < len(entries)
+                    else ""
+                )
+                + ". The solver sees the profiles with their kinks and the clip to the swing "
+                f"rounded over {SMOOTHING_DEG}° (exact kinks make the discretised cost's "
+                "curvature jump and stall Newton's method); the exported profiles are exact, "
+                "and eq. 3 of the exact profile differs from the rounded one's by at most "
+                f"{100 * max(abs(e['eq3_cost'] / e['eq3_cost_smoothed'] - 1) for e in entries):.2f} %."
             ),
         ]
         low = [e["pr"] for e in entries if e["freq_factor"] < 1]

@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import nlp
+from . import nlp, sharding
 from .families import (
     FAMILIES,
     LOCATION_NAMES,
@@ -40,12 +40,13 @@ from .leg import (
     OMEGA,
     THETA,
     MuscleLeg,
+    bio_torque,
     bio_torque_of,
     initial_state,
     leg_vector_field,
 )
 from .params import N_KNOTS, _pytree
-from .simulate import rollout
+from .simulate import rk4_interval, rollout, trajectory_on_grid
 
 N_PAD = max(n_free(f) for f in FAMILIES)
 BOUNDS = FamilyBounds()
@@ -75,35 +76,62 @@ def _bound_rows(family, z, positive_work):
     return jnp.concatenate([torque_rows, gap_rows, jnp.ones(3 - gap_rows.shape[0])])
 
 
-def _applied_torque(family_onehot, params, theta, omega):
+# The solve rounds the piecewise-linear kinks over this angle (families._piecewise_linear_smoothed):
+# with exact kinks the discretised cost's curvature jumps whenever a kink crosses one of the
+# 3200 RK4 stage points, and Newton stalls at a dual infeasibility of ~1e-5. The exported
+# profile is the exact one; its cost is re-evaluated exactly after the solve.
+SMOOTHING_DEG = 0.5
+
+
+def _applied_torque(family_onehot, params, theta, omega, smoothing_deg=0.0):
     tau = sum(
-        family_onehot[i] * family_torque_rad(f, params[i], theta) for i, f in enumerate(FAMILIES)
+        family_onehot[i] * family_torque_rad(f, params[i], theta, smoothing_deg=smoothing_deg)
+        for i, f in enumerate(FAMILIES)
     )
     return tau * forward_gate(omega)
 
 
-def _field(t, state, _unused, args):
+def _field(t, state, _unused, args, smoothing_deg=0.0):
     model, onehot, params = args
-    tau = _applied_torque(onehot, params, state[THETA], state[OMEGA])
+    tau = _applied_torque(onehot, params, state[THETA], state[OMEGA], smoothing_deg)
     return leg_vector_field(t, state, tau, model)
 
 
-def family_swing(model: MuscleLeg, family_onehot, params, substeps: int = DEFAULT_SUBSTEPS):
+def family_swing(
+    model: MuscleLeg,
+    family_onehot,
+    params,
+    substeps: int = DEFAULT_SUBSTEPS,
+    smoothing_deg: float = 0.0,
+):
     """One swing with a family profile; returns (trajectory, applied torque on the grid).
 
     `params` is a list of full parameter vectors, one per family in `FAMILIES` order (only
-    the one selected by `family_onehot` acts).
+    the one selected by `family_onehot` acts). `smoothing_deg` > 0 rounds the kinks of the
+    piecewise-linear families (for optimisation only).
     """
     T = model.controller.swing_time_s
     args = (model, family_onehot, params)
-    traj = rollout(_field, initial_state(model), jnp.zeros(N_KNOTS), T, args, substeps)
-    torque = _applied_torque(family_onehot, params, traj.state[..., THETA], traj.state[..., OMEGA])
+    field = functools.partial(_field, smoothing_deg=smoothing_deg)
+    traj = rollout(field, initial_state(model), jnp.zeros(N_KNOTS), T, args, substeps)
+    torque = _applied_torque(
+        family_onehot, params, traj.state[..., THETA], traj.state[..., OMEGA], smoothing_deg
+    )
     return traj, torque
 
 
-def family_terms(model, family_onehot, params, substeps: int = DEFAULT_SUBSTEPS):
+def family_terms(
+    model, family_onehot, params, substeps: int = DEFAULT_SUBSTEPS, smoothing_deg: float = 0.0
+):
     """(∫τ_b² dt, ∫τ² dt/Δt², RMS τ_b, θ(T)) of a swing with a family profile."""
-    traj, torque = family_swing(model, family_onehot, params, substeps)
+    traj, _ = family_swing(model, family_onehot, params, substeps, smoothing_deg)
+    return _terms_of(traj, model, family_onehot, params, smoothing_deg)
+
+
+def _terms_of(traj, model, family_onehot, params, smoothing_deg):
+    torque = _applied_torque(
+        family_onehot, params, traj.state[..., THETA], traj.state[..., OMEGA], smoothing_deg
+    )
     T = model.controller.swing_time_s
     dt = T / N_KNOTS
     bio = traj.integral(bio_torque_of(traj, model) ** 2)
@@ -123,18 +151,64 @@ class FamilyProblem:
 
 
 def _problem(z, p: FamilyProblem, substeps):
+    traj, _ = family_swing(p.model, p.family_onehot, _params(z), substeps, SMOOTHING_DEG)
+    return _outputs(z, traj, p)
+
+
+def _unused(z, p: FamilyProblem):
+    """The padding entries of z, pinned to 0 by a z² term."""
+    n_used = jnp.sum(p.family_onehot * jnp.array([n_free(f) for f in FAMILIES]))
+    return jnp.where(jnp.arange(N_PAD) < n_used, 0.0, z)
+
+
+def _outputs(z, traj, p: FamilyProblem):
     from .assist import SWING_MARGIN_DEG
 
-    params = _params(z)
-    bio, motor, _, theta_end = family_terms(p.model, p.family_onehot, params, substeps)
-    n_used = jnp.sum(p.family_onehot * jnp.array([n_free(f) for f in FAMILIES]))
-    used = (jnp.arange(N_PAD) < n_used).astype(float)
-    objective = (p.w * bio + (1 - p.w) * motor) / p.scale + jnp.sum((1 - used) * z**2)
+    bio, motor, _, theta_end = _terms_of(traj, p.model, p.family_onehot, _params(z), SMOOTHING_DEG)
+    objective = (p.w * bio + (1 - p.w) * motor) / p.scale + jnp.sum(_unused(z, p) ** 2)
     swing = theta_end - (p.model.controller.thetaT_rad - math.radians(SWING_MARGIN_DEG))
     bounds = sum(
         p.family_onehot[i] * _bound_rows(f, z, p.positive_work) for i, f in enumerate(FAMILIES)
     )
     return objective, jnp.zeros(0), jnp.concatenate([swing[None], bounds])
+
+
+def shooting_problem(substeps: int = DEFAULT_SUBSTEPS) -> nlp.ShootingProblem:
+    """`_problem` with its knot intervals exposed (`nlp.ShootingProblem`; every interval
+    takes the whole parameter vector as its input), the cost split interval by interval."""
+
+    def interval(x, v, k, p):
+        dt = p.model.controller.swing_time_s / N_KNOTS
+        field = functools.partial(_field, smoothing_deg=SMOOTHING_DEG)
+        args = (p.model, p.family_onehot, _params(v))
+        return rk4_interval(field, x, k * dt, dt, 0.0, 0.0, substeps, args)
+
+    def outputs(z, states, p):
+        traj = trajectory_on_grid(states, jnp.zeros(N_KNOTS), p.model.controller.swing_time_s)
+        return _outputs(z, traj, p)
+
+    def stage_objective(states, v, k, p):
+        T = p.model.controller.swing_time_s
+        h, dt = T / (N_KNOTS * substeps), T / N_KNOTS
+        tau_b = bio_torque(states, p.model)
+        tau = _applied_torque(
+            p.family_onehot, _params(v), states[:, THETA], states[:, OMEGA], SMOOTHING_DEG
+        )
+
+        def integral(y):
+            return jnp.sum(0.5 * h * (y[1:] + y[:-1]))
+
+        return (p.w * integral(tau_b**2) + (1 - p.w) * integral(tau**2) / dt**2) / p.scale
+
+    return nlp.ShootingProblem(
+        interval=interval,
+        initial_state=lambda p: initial_state(p.model),
+        interval_inputs=lambda z, p: jnp.broadcast_to(z, (N_KNOTS, z.shape[0])),
+        outputs=outputs,
+        affine_constraints=True,
+        knot_objective=lambda z, p: jnp.sum(_unused(z, p) ** 2),
+        stage_objective=stage_objective,
+    )
 
 
 # A bound on the stage's time; a problem that has not met the tolerances by then is reported
@@ -144,7 +218,7 @@ REOPT_OPTIONS = nlp.SolverOptions(max_iterations=80)
 
 @functools.cache
 def batch_solver(substeps: int = DEFAULT_SUBSTEPS, options=REOPT_OPTIONS):
-    problem = functools.partial(_problem, substeps=substeps)
+    problem = shooting_problem(substeps)
     return jax.jit(jax.vmap(lambda p: nlp.solve(problem, p.z0, p, options)))
 
 
@@ -168,7 +242,9 @@ def reoptimise(models, families, start_params, positive_work, w, scales, substep
     - `w`: the eq. 3 weight; `scales`: the unassisted ∫τ_b² dt of each model.
 
     **Returns:** a list of dicts: `params` (JSON names), `params_vec`, `converged`,
-    `iterations`, `rms_bio_torque_nm`, `motor_effort`, `theta_end_deg`.
+    `iterations`, `dual_infeasibility`, `eq3_cost` (the exact profile's) and
+    `eq3_cost_smoothed` (the solved, rounded one's), `rms_bio_torque_nm`, `motor_effort`,
+    `theta_end_deg`.
     """
     from .assist import stack
 
@@ -180,13 +256,14 @@ def reoptimise(models, families, start_params, positive_work, w, scales, substep
         scale=jnp.asarray(scales, float),
         z0=jnp.asarray(np.stack([padded_start(f, p) for f, p in zip(families, start_params)])),
     )
-    res = jax.device_get(batch_solver(substeps)(problems))
+    res = jax.device_get(sharding.shard_map_batch(batch_solver(substeps), problems))
     out = []
     for i, family in enumerate(families):
         vec = np.asarray(_params(jnp.asarray(res.z[i]))[FAMILIES.index(family)])
-        _bio, motor, rms, theta_end = jax.device_get(
+        bio, motor, rms, theta_end = jax.device_get(
             _terms_jit(substeps)(models[i], jnp.asarray(onehot(family)), _all_params(family, vec))
         )
+        exact = (w * bio + (1 - w) * motor) / float(scales[i])
         out.append(
             {
                 "params": params_to_dict(family, vec),
@@ -194,6 +271,10 @@ def reoptimise(models, families, start_params, positive_work, w, scales, substep
                 "converged": bool(res.converged[i]),
                 "iterations": int(res.iterations[i]),
                 "dual_infeasibility": float(res.dual_infeasibility[i]),
+                # Eq. 3 (÷ unassisted ∫τ_b² dt) of the exact profile, and of the rounded one
+                # the solver minimised.
+                "eq3_cost": float(exact),
+                "eq3_cost_smoothed": float(res.objective[i]),
                 "rms_bio_torque_nm": float(rms),
                 "motor_effort": float(motor),
                 "theta_end_deg": math.degrees(float(theta_end)),

@@ -242,6 +242,45 @@ def test_gradient_matches_central_differences(family):
     np.testing.assert_allclose(grad_a[far], fd_a[far], rtol=1e-6, atol=1e-7)
 
 
+@pytest.mark.parametrize("family", ["rms", "dismm"])
+def test_smoothed_profile_is_close_and_has_continuous_curvature(family):
+    """The optimiser's rounded kinks (and clip to the swing): within w·ln2·|Δslope| of the
+    exact profile, equal to it away from the kinks, and with a second derivative in angle
+    that no longer jumps."""
+    w = 0.5
+    p = jnp.asarray(params_from_dict(family, KNOWN[family]))
+    theta = jnp.linspace(START - 10.0, END + 10.0, 7001)
+    exact = np.asarray(family_torque(family, p, theta))
+    smooth = np.asarray(family_torque(family, p, theta, smoothing_deg=w))
+    anchors = np.asarray(knots_of(family, np.asarray(p)))  # the swing's ends are kinks too
+    values = np.asarray(family_torque(family, p, jnp.asarray(anchors)))
+    slopes = np.concatenate([[0.0], np.diff(values) / np.diff(anchors), [0.0]])
+    kink = np.max(np.abs(np.diff(slopes)))
+    assert np.max(np.abs(smooth - exact)) <= 1.01 * w * np.log(2.0) * kink
+    far = np.min(np.abs(np.asarray(theta)[:, None] - anchors[None, :]), axis=1) > 20 * w
+    np.testing.assert_allclose(smooth[far], exact[far], atol=1e-6 * np.max(np.abs(exact)))
+    curvature = jax.vmap(
+        jax.grad(jax.grad(lambda a: family_torque(family, p, a, smoothing_deg=w)))
+    )(theta)
+    step = np.max(np.abs(np.diff(np.asarray(curvature))))
+    # A kink would be a jump of |Δslope| between neighbours; the rounded one changes by at
+    # most |Δslope|·Δθ/(4w²) per grid step (the logistic's steepest slope is 1/4).
+    dtheta = float(theta[1] - theta[0])
+    assert step <= 1.01 * kink * dtheta / (4 * w**2)
+
+
+@pytest.mark.parametrize("family", FAMILIES)
+def test_smoothed_clip_keeps_the_end_values(family):
+    """Beyond the swing the rounded profile holds the end values, as the exact one does."""
+    p = jnp.asarray(params_from_dict(family, KNOWN[family]))
+    outside = jnp.asarray([START - 30.0, END + 30.0])
+    np.testing.assert_allclose(
+        family_torque(family, p, outside, smoothing_deg=0.5),
+        family_torque(family, p, outside),
+        atol=1e-9,
+    )
+
+
 def test_forward_gate():
     assert float(forward_gate(0.0)) == 0.0 and float(forward_gate(-0.3)) == 0.0
     assert float(forward_gate(0.175)) == 1.0 and float(forward_gate(0.3)) == 1.0
