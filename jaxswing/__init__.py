@@ -11,7 +11,7 @@ jax.config.update("jax_enable_x64", True)
 __version__ = "0.1.0"
 
 from .costs import COSTS, exact_costs
-from .nlp import NLPResult, SolverOptions
+from .nlp import NLPResult, ShootingProblem, SolverOptions
 from .params import (
     FREQUENCY_FACTORS,
     LegParams,
@@ -32,6 +32,7 @@ __all__ = [
     "LegParams",
     "NLPResult",
     "PendulumProblem",
+    "ShootingProblem",
     "SolverOptions",
     "SwingTask",
     "Trajectory",

@@ -29,7 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import nlp
+from . import nlp, sharding
 from .families import forward_gate
 from .leg import (
     DEFAULT_SUBSTEPS,
@@ -206,7 +206,7 @@ def solve_eq3(
         positive_work=jnp.asarray(positive_work, float),
         scale=scale,
     )
-    res = batch_solver(substeps, N_KNOTS, options)(problems)
+    res = sharding.shard_map_batch(batch_solver(substeps, N_KNOTS, options), problems)
     diag = jax.device_get(_diagnostics(substeps)(batch_models, res.z))
     res = jax.device_get(res)
     out = []

@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import nlp
+from . import nlp, sharding
 from .costs import COSTS, exact_costs, knot_costs, stage_costs, surrogate_costs
 from .params import N_KNOTS, LegParams, SwingTask, swing_task
 from .pendulum import pendulum_vector_field
@@ -178,7 +178,7 @@ def solve_pendulum(
     convergence report, one per problem, in order.
     """
     batch = stack_problems(problems)
-    res = batch_solver(config, options)(batch)
+    res = sharding.shard_map_batch(batch_solver(config, options), batch)
     diag = jax.device_get(_diagnostics(config)(res.z[:, :-1], batch))
     res = jax.device_get(res)
     out = []

@@ -23,6 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 import scipy.stats
 
+from . import sharding
 from .leg import DEFAULT_SUBSTEPS, MuscleLeg
 from .reoptimise import _all_params, family_terms, onehot
 
@@ -58,7 +59,7 @@ def _population_rms(substeps):
         return family_terms(model, onehot_f, params, substeps)[2]
 
     inner = jax.vmap(rms, in_axes=(None, 0, 0))  # over profiles
-    return jax.jit(jax.vmap(inner, in_axes=(0, None, None)))  # over subjects
+    return jax.jit(jax.vmap(inner))  # over subjects (the profiles repeated per subject)
 
 
 def population_rms_bio_torque(subjects, families, params_vecs, substeps=DEFAULT_SUBSTEPS):
@@ -70,7 +71,9 @@ def population_rms_bio_torque(subjects, families, params_vecs, substeps=DEFAULT_
     onehots = jnp.asarray(np.stack([onehot(f) for f in families]))
     layouts = [_all_params(f, v) for f, v in zip(families, params_vecs)]
     stacked = [jnp.stack([lay[i] for lay in layouts]) for i in range(len(layouts[0]))]
-    return np.asarray(_population_rms(substeps)(subjects, onehots, stacked))
+    n = jax.tree.leaves(subjects)[0].shape[0]
+    per_subject = jax.tree.map(lambda x: jnp.broadcast_to(x, (n, *x.shape)), (onehots, stacked))
+    return np.asarray(sharding.shard_map_batch(_population_rms(substeps), subjects, *per_subject))
 
 
 def paired_significance(assisted, unassisted):
