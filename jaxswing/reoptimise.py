@@ -104,7 +104,7 @@ def family_swing(
     substeps: int = DEFAULT_SUBSTEPS,
     smoothing_deg: float = 0.0,
 ):
-    """One swing with a family profile; returns (trajectory, applied torque on the grid).
+    """One swing with a family profile: its `Trajectory`.
 
     `params` is a list of full parameter vectors, one per family in `FAMILIES` order (only
     the one selected by `family_onehot` acts). `smoothing_deg` > 0 rounds the kinks of the
@@ -113,22 +113,19 @@ def family_swing(
     T = model.controller.swing_time_s
     args = (model, family_onehot, params)
     field = functools.partial(_field, smoothing_deg=smoothing_deg)
-    traj = rollout(field, initial_state(model), jnp.zeros(N_KNOTS), T, args, substeps)
-    torque = _applied_torque(
-        family_onehot, params, traj.state[..., THETA], traj.state[..., OMEGA], smoothing_deg
-    )
-    return traj, torque
+    return rollout(field, initial_state(model), jnp.zeros(N_KNOTS), T, args, substeps)
 
 
 def family_terms(
     model, family_onehot, params, substeps: int = DEFAULT_SUBSTEPS, smoothing_deg: float = 0.0
 ):
     """(∫τ_b² dt, ∫τ² dt/Δt², RMS τ_b, θ(T)) of a swing with a family profile."""
-    traj, _ = family_swing(model, family_onehot, params, substeps, smoothing_deg)
+    traj = family_swing(model, family_onehot, params, substeps, smoothing_deg)
     return _terms_of(traj, model, family_onehot, params, smoothing_deg)
 
 
 def _terms_of(traj, model, family_onehot, params, smoothing_deg):
+    """`family_terms` of a computed swing (the shooting problem has its states already)."""
     torque = _applied_torque(
         family_onehot, params, traj.state[..., THETA], traj.state[..., OMEGA], smoothing_deg
     )
@@ -151,7 +148,7 @@ class FamilyProblem:
 
 
 def _problem(z, p: FamilyProblem, substeps):
-    traj, _ = family_swing(p.model, p.family_onehot, _params(z), substeps, SMOOTHING_DEG)
+    traj = family_swing(p.model, p.family_onehot, _params(z), substeps, SMOOTHING_DEG)
     return _outputs(z, traj, p)
 
 
