@@ -133,18 +133,28 @@ def shooting_problem(
     )
 
 
+# Problems per vmapped chunk (`nlp.solve_batch`): a chunk iterates only until its own slowest
+# member has converged (eq. 3 takes 7-17 iterations across weights and work modes).
+CHUNK_SIZE = 8
+
+
 @functools.cache
 def batch_solver(
-    substeps: int = DEFAULT_SUBSTEPS, n_knots: int = N_KNOTS, options=nlp.SolverOptions()
+    substeps: int = DEFAULT_SUBSTEPS,
+    n_knots: int = N_KNOTS,
+    options=nlp.SolverOptions(),
+    chunk_size: int = CHUNK_SIZE,
 ):
-    """A jitted, vmapped eq. 3 solver over a batch of `Eq3Problem`s."""
+    """A jitted eq. 3 solver over a batch of `Eq3Problem`s, in vmapped chunks of `chunk_size`
+    (0: one vmap)."""
     problem = shooting_problem(substeps, n_knots)
 
-    def one(p):
-        z0 = jnp.full(n_knots, 0.5)  # strictly inside τ ≥ 0, small enough to keep the swing
-        return nlp.solve(problem, z0, p, options)
+    def solver(problems):
+        # Strictly inside τ ≥ 0, small enough to keep the swing.
+        z0 = jnp.full((problems.w.shape[0], n_knots), 0.5)
+        return nlp.solve_batch(problem, z0, problems, options, chunk_size=chunk_size)
 
-    return jax.jit(jax.vmap(one))
+    return jax.jit(solver)
 
 
 @functools.cache

@@ -421,7 +421,8 @@ def solve_batch(
 
     xs = jax.tree.map(chunked, (z0, params, ineq_active))
     _, out = jax.lax.scan(lambda _, x: (None, one(*x)), None, xs)
-    return jax.tree.map(lambda y: y.reshape(-1, *y.shape[2:])[:batch], out)
+    # Explicit sizes: a problem without equality constraints has (chunk, 0) multipliers.
+    return jax.tree.map(lambda y: y.reshape(n_chunks * chunk_size, *y.shape[2:])[:batch], out)
 
 
 class _BlackBox:
@@ -527,7 +528,10 @@ class _Shooting:
         jac_ch = jax.vmap(lin)(jnp.eye(n, dtype=z.dtype), xz)  # (n, m_eq + m_in)
         values = jnp.concatenate([f[None], ch])
         jac = jnp.concatenate([grad[None], jac_ch.T])
-        return values, jac, (states, xi, jac_int, sens, xz)
+        # The Hessian needs the states' sensitivities only for the outputs' own curvature;
+        # not carrying them through the solver's loop saves n·N·(S+1)·n_x per problem.
+        keep_xz = self.p.stage_objective is None or not self.p.affine_constraints
+        return values, jac, (states, xi, jac_int, sens, xz if keep_xz else None)
 
     def hessian(self, z, weights, cache):
         states, xi, jac_int, sens, xz = cache
@@ -676,7 +680,7 @@ def _is_positive_definite(a):
         col = jnp.where(idx > k, a[:, k], 0.0) / jnp.sqrt(jnp.where(d > 0, d, 1.0))
         return a - jnp.outer(col, col), ok
 
-    _, ok = jax.lax.fori_loop(0, n, step, (a, jnp.asarray(True)))
+    _, ok = jax.lax.fori_loop(0, n, step, (a, jnp.asarray(True)), unroll=True)
     return ok
 
 

@@ -213,10 +213,15 @@ def shooting_problem(substeps: int = DEFAULT_SUBSTEPS) -> nlp.ShootingProblem:
 REOPT_OPTIONS = nlp.SolverOptions(max_iterations=80)
 
 
+# Problems per vmapped chunk (`nlp.solve_batch`): a chunk iterates only until its own slowest
+# member has converged (7-20 iterations across families).
+CHUNK_SIZE = 4
+
+
 @functools.cache
-def batch_solver(substeps: int = DEFAULT_SUBSTEPS, options=REOPT_OPTIONS):
+def batch_solver(substeps: int = DEFAULT_SUBSTEPS, options=REOPT_OPTIONS, chunk_size=CHUNK_SIZE):
     problem = shooting_problem(substeps)
-    return jax.jit(jax.vmap(lambda p: nlp.solve(problem, p.z0, p, options)))
+    return jax.jit(lambda p: nlp.solve_batch(problem, p.z0, p, options, chunk_size=chunk_size))
 
 
 def padded_start(family, params_vec):

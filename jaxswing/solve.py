@@ -149,17 +149,27 @@ def initial_guess(problem: PendulumProblem, config: DiscreteConfig = DiscreteCon
     return jnp.concatenate([u, t[None]])
 
 
+# Problems per vmapped chunk (`nlp.solve_batch`): a chunk iterates only until its own slowest
+# member has converged, and 16 problems' iterates stay in cache. On the 2-core CPU a batch of
+# 256 solves 1.8x faster per problem in chunks of 8-16 than in one vmap (README, "Benchmark").
+CHUNK_SIZE = 16
+
+
 @functools.cache
 def batch_solver(
-    config: DiscreteConfig = DiscreteConfig(), options: nlp.SolverOptions = nlp.SolverOptions()
+    config: DiscreteConfig = DiscreteConfig(),
+    options: nlp.SolverOptions = nlp.SolverOptions(),
+    chunk_size: int = CHUNK_SIZE,
 ):
-    """A jitted solver for a batch of `PendulumProblem`s (leading axis on every leaf)."""
+    """A jitted solver for a batch of `PendulumProblem`s (leading axis on every leaf), in
+    vmapped chunks of `chunk_size` (0: one vmap)."""
     problem = shooting_problem(config)
 
-    def one(p):
-        return nlp.solve(problem, initial_guess(p, config), p, options)
+    def solver(batch):
+        z0 = jax.vmap(lambda p: initial_guess(p, config))(batch)
+        return nlp.solve_batch(problem, z0, batch, options, chunk_size=chunk_size)
 
-    return jax.jit(jax.vmap(one))
+    return jax.jit(solver)
 
 
 def stack_problems(problems):

@@ -90,6 +90,29 @@ def test_solve_batch_in_chunks_equals_one_vmap():
     np.testing.assert_allclose(chunks.z, whole.z, rtol=0, atol=1e-12)
 
 
+def _projection_problem(z, a):
+    """min |z − (a, 2a)|² s.t. z₀ + z₁ ≤ 1: no equality rows, one inequality."""
+    f = (z[0] - a) ** 2 + (z[1] - 2 * a) ** 2
+    return f, jnp.zeros(0), jnp.stack([1.0 - z[0] - z[1]])
+
+
+def test_solve_batch_without_equality_constraints():
+    a = jnp.asarray([0.1, 0.2, 0.5, 1.0, 2.0])
+    z0 = jnp.zeros((5, 2))
+    chunks = jax.jit(lambda z, a: nlp.solve_batch(_projection_problem, z, a, chunk_size=2))(z0, a)
+    whole = jax.jit(lambda z, a: nlp.solve_batch(_projection_problem, z, a, chunk_size=0))(z0, a)
+    chunks, whole = jax.device_get((chunks, whole))
+    assert chunks.eq_multipliers.shape == (5, 0)
+    assert np.all(chunks.converged)
+    np.testing.assert_array_equal(chunks.iterations, whole.iterations)
+    np.testing.assert_allclose(chunks.z, whole.z, rtol=0, atol=1e-12)
+    # Closed form: the unconstrained optimum where 3a ≤ 1, else its projection on z₀ + z₁ = 1.
+    a = np.asarray(a)
+    t = np.maximum(0.0, (3 * a - 1) / 2)
+    np.testing.assert_allclose(chunks.z, np.stack([a - t, 2 * a - t], axis=1), atol=1e-7)
+    np.testing.assert_allclose(chunks.ineq_multipliers[:, 0], 2 * t, atol=1e-6)
+
+
 def test_dense_linear_algebra_equals_numpy():
     rng = np.random.default_rng(3)
     for n in (1, 2, 7, 21):
