@@ -39,6 +39,32 @@ from jax.sharding import PartitionSpec as P
 AXIS = "batch"
 
 
+def cpu_devices_per_core(count: int = 0) -> int:
+    """Expose the CPU as `count` JAX devices (0: one per core this process may use), so that
+    `shard_map_batch` runs one block per core. It sets
+    `XLA_FLAGS=--xla_force_host_platform_device_count`, which XLA reads when JAX first runs
+    something: call it before that. It only splits the CPU: accelerators are unaffected.
+
+    One XLA CPU device parallelises only large operations across cores; the solvers' loops
+    over small arrays mostly run on one, so a 2-core CPU solves a sweep's batches about 2x
+    faster as two devices (README, "Benchmark").
+
+    **Returns:** the device count asked for.
+    """
+    import os
+
+    if count <= 0:
+        count = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    flags = [
+        f
+        for f in os.environ.get("XLA_FLAGS", "").split()
+        if not f.startswith("--xla_force_host_platform_device_count")
+    ]
+    flags.append(f"--xla_force_host_platform_device_count={max(1, count)}")
+    os.environ["XLA_FLAGS"] = " ".join(flags)
+    return count
+
+
 def batch_mesh(devices=None) -> Mesh:
     """A one-axis mesh named "batch" over `devices` (default: all devices of all processes)."""
     devices = jax.devices() if devices is None else list(devices)

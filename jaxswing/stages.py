@@ -36,6 +36,8 @@ def _say_convergence(stage, entries, describe, progress):
 
 
 def header(freqs, smoke):
+    import jax
+
     leg = LegParams()
     config = SMOKE_CONFIG if smoke else FULL_CONFIG
     task = swing_task(1.0, leg)
@@ -45,6 +47,8 @@ def header(freqs, smoke):
         "natural_frequency_hz": float(natural_frequency(leg)),
         "config": {
             "smoke": smoke,
+            # The batches are sharded over these (jaxswing.sharding); timings depend on them.
+            "devices": {"platform": jax.devices()[0].platform, "count": jax.device_count()},
             "freq_factors": list(freqs),
             "leg": {k: float(v) for k, v in dataclasses.asdict(leg).items()},
             "theta0_deg": math.degrees(task.theta0_rad),

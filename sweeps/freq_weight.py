@@ -36,6 +36,13 @@ def parse_args(argv):
     p.add_argument("--stages", default=",".join(STAGES), help=f"comma list of {', '.join(STAGES)}")
     p.add_argument("--costs", default=None, help="pendulum costs, comma list (default: all six)")
     p.add_argument("--smoke", action="store_true", help="tiny and fast, for tests")
+    p.add_argument(
+        "--cpu-devices",
+        type=int,
+        default=0,
+        help="split the CPU into this many JAX devices, batches sharded over them "
+        "(default 0: one per core; 1: a single device)",
+    )
     args = p.parse_args(argv)
     if args.freqs is None:
         args.freqs = "0.8,1.2" if args.smoke else "0.8,0.9,1.1,1.2"
@@ -43,6 +50,10 @@ def parse_args(argv):
         args.freqs = [float(x) for x in args.freqs.split(",") if x.strip()]
     except ValueError:
         raise BadInput(f"--freqs: cannot parse {args.freqs!r} as a comma list of numbers")
+    if args.cpu_devices < 0:
+        raise BadInput(
+            f"--cpu-devices: must be 0 (one per core) or positive, got {args.cpu_devices}"
+        )
     if not args.freqs:
         raise BadInput("--freqs: empty list")
     for k in args.freqs:
@@ -75,6 +86,9 @@ def main(argv=None):
     try:
         args = parse_args(sys.argv[1:] if argv is None else argv)
         out = prepare_out(args.out)
+        from jaxswing import sharding
+
+        sharding.cpu_devices_per_core(args.cpu_devices)  # before JAX runs anything
         from jaxswing.costs import COSTS
 
         costs = COSTS if args.costs is None else [c.strip() for c in args.costs.split(",")]

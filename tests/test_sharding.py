@@ -82,3 +82,15 @@ def test_pad_and_unpad():
     np.testing.assert_array_equal(back["b"], tree["b"])
     same, m = sharding.pad_batch(tree, 5)
     assert m == 5 and same["a"].shape == (5,)
+
+
+def test_cpu_devices_per_core_sets_the_host_device_flag(monkeypatch):
+    monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_foo=1 --xla_force_host_platform_device_count=7")
+    assert sharding.cpu_devices_per_core(3) == 3
+    assert os.environ["XLA_FLAGS"].split() == [
+        "--xla_cpu_foo=1",
+        "--xla_force_host_platform_device_count=3",
+    ]
+    cores = len(os.sched_getaffinity(0))
+    assert sharding.cpu_devices_per_core(0) == cores
+    assert os.environ["XLA_FLAGS"].endswith(f"--xla_force_host_platform_device_count={cores}")

@@ -1,6 +1,7 @@
 """The main job, run as a user runs it."""
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -49,6 +50,11 @@ def test_smoke_summary_has_every_field(smoke):
     assert summary["schema"] == "jaxswing.summary/1"
     assert 1.6 < summary["natural_frequency_hz"] < 1.7
     assert summary["config"]["leg"]["mass_kg"] == pytest.approx(12.88)
+    # By default the CPU is split into one JAX device per core, the batches sharded over them.
+    assert summary["config"]["devices"] == {
+        "platform": "cpu",
+        "count": len(os.sched_getaffinity(0)),
+    }
     entries = summary["pendulum"]
     assert len(entries) == 6 * 2 * 2  # costs × work modes × smoke frequencies
     for e in entries:
@@ -75,6 +81,7 @@ def test_smoke_writes_figures(smoke):
         (["--freqs", "0.8,abc"], "--freqs"),
         (["--stages", "pendulum,nope"], "--stages"),
         (["--costs", "rms,beauty"], "--costs"),
+        (["--cpu-devices", "-1"], "--cpu-devices"),
     ],
 )
 def test_bad_input_is_one_line_and_status_2(tmp_path, args, word):
