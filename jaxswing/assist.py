@@ -133,28 +133,24 @@ def shooting_problem(
     )
 
 
-# Problems per vmapped chunk (`nlp.solve_batch`): a chunk iterates only until its own slowest
-# member has converged (eq. 3 takes 7-17 iterations across weights and work modes).
+# Problems per device per compiled call (`sharding.map_in_chunks`): a block iterates only until
+# its own slowest member has converged (eq. 3 takes 7-17 iterations across weights and work
+# modes), and every batch size runs the same compiled program.
 CHUNK_SIZE = 8
 
 
 @functools.cache
 def batch_solver(
-    substeps: int = DEFAULT_SUBSTEPS,
-    n_knots: int = N_KNOTS,
-    options=nlp.SolverOptions(),
-    chunk_size: int = CHUNK_SIZE,
+    substeps: int = DEFAULT_SUBSTEPS, n_knots: int = N_KNOTS, options=nlp.SolverOptions()
 ):
-    """A jitted eq. 3 solver over a batch of `Eq3Problem`s, in vmapped chunks of `chunk_size`
-    (0: one vmap)."""
+    """A jitted, vmapped eq. 3 solver over a batch of `Eq3Problem`s."""
     problem = shooting_problem(substeps, n_knots)
 
-    def solver(problems):
-        # Strictly inside τ ≥ 0, small enough to keep the swing.
-        z0 = jnp.full((problems.w.shape[0], n_knots), 0.5)
-        return nlp.solve_batch(problem, z0, problems, options, chunk_size=chunk_size)
+    def one(p):
+        z0 = jnp.full(n_knots, 0.5)  # strictly inside τ ≥ 0, small enough to keep the swing
+        return nlp.solve(problem, z0, p, options)
 
-    return jax.jit(solver)
+    return jax.jit(jax.vmap(one))
 
 
 @functools.cache
@@ -216,7 +212,7 @@ def solve_eq3(
         positive_work=jnp.asarray(positive_work, float),
         scale=scale,
     )
-    res = sharding.shard_map_batch(batch_solver(substeps, N_KNOTS, options), problems)
+    res = sharding.map_in_chunks(batch_solver(substeps, N_KNOTS, options), problems, CHUNK_SIZE)
     diag = jax.device_get(_diagnostics(substeps)(batch_models, res.z))
     res = jax.device_get(res)
     out = []

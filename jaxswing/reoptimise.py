@@ -213,15 +213,15 @@ def shooting_problem(substeps: int = DEFAULT_SUBSTEPS) -> nlp.ShootingProblem:
 REOPT_OPTIONS = nlp.SolverOptions(max_iterations=80)
 
 
-# Problems per vmapped chunk (`nlp.solve_batch`): a chunk iterates only until its own slowest
-# member has converged (7-20 iterations across families).
+# Problems per device per compiled call (`sharding.map_in_chunks`): a block iterates only until
+# its own slowest member has converged (7-20 iterations across families).
 CHUNK_SIZE = 4
 
 
 @functools.cache
-def batch_solver(substeps: int = DEFAULT_SUBSTEPS, options=REOPT_OPTIONS, chunk_size=CHUNK_SIZE):
+def batch_solver(substeps: int = DEFAULT_SUBSTEPS, options=REOPT_OPTIONS):
     problem = shooting_problem(substeps)
-    return jax.jit(lambda p: nlp.solve_batch(problem, p.z0, p, options, chunk_size=chunk_size))
+    return jax.jit(jax.vmap(lambda p: nlp.solve(problem, p.z0, p, options)))
 
 
 def padded_start(family, params_vec):
@@ -258,7 +258,7 @@ def reoptimise(models, families, start_params, positive_work, w, scales, substep
         scale=jnp.asarray(scales, float),
         z0=jnp.asarray(np.stack([padded_start(f, p) for f, p in zip(families, start_params)])),
     )
-    res = jax.device_get(sharding.shard_map_batch(batch_solver(substeps), problems))
+    res = jax.device_get(sharding.map_in_chunks(batch_solver(substeps), problems, CHUNK_SIZE))
     out = []
     for i, family in enumerate(families):
         vec = np.asarray(_params(jnp.asarray(res.z[i]))[FAMILIES.index(family)])

@@ -144,6 +144,41 @@ def shard_map_batch(fn: Callable, *batches, mesh: Mesh | None = None):
     return unpad_batch(out, n)
 
 
+def chunk_blocks(tree, chunk_size: int, mesh: Mesh | None = None):
+    """Split a batch into blocks of `chunk_size` rows per device, the last padded (repeating
+    the batch's last row), each laid over the mesh ([`shard_batch`][]).
+
+    **Returns:** `(blocks, n)`, n the original batch size.
+    """
+    mesh = batch_mesh() if mesh is None else mesh
+    rows = chunk_size * mesh.size
+    padded, n = pad_batch(tree, rows)
+    blocks = [
+        jax.tree.map(lambda x, i=i: x[i : i + rows], padded)
+        for i in range(0, batch_size(padded), rows)
+    ]
+    return [shard_batch(b, mesh)[0] if mesh.size > 1 else b for b in blocks], n
+
+
+def map_in_chunks(fn: Callable, tree, chunk_size: int, mesh: Mesh | None = None):
+    """[`shard_map_batch`][] one block of `chunk_size` rows per device at a time.
+
+    Every block has the same shape, so one compiled program serves every batch size (a
+    sweep, its smoke run and the tests share it through the compilation cache), and each
+    block iterates only until its own slowest problem has converged. The padding repeats
+    the last row and is dropped from the result.
+    """
+    mesh = batch_mesh() if mesh is None else mesh
+    blocks, n = chunk_blocks(tree, chunk_size, mesh)
+    call = fn if mesh.size == 1 else sharded_function(fn, 1, mesh)
+    outs = [call(b) for b in blocks]
+    if mesh.size > 1 and jax.process_count() > 1:
+        from jax.experimental import multihost_utils
+
+        outs = [multihost_utils.process_allgather(o, tiled=True) for o in outs]
+    return jax.tree.map(lambda *xs: jnp.concatenate(xs)[:n], *outs)
+
+
 def sharded_function(fn: Callable, n_args: int = 1, mesh: Mesh | None = None):
     """The jitted `fn` applied blockwise on every device (`jax.shard_map`), cached.
 

@@ -149,27 +149,24 @@ def initial_guess(problem: PendulumProblem, config: DiscreteConfig = DiscreteCon
     return jnp.concatenate([u, t[None]])
 
 
-# Problems per vmapped chunk (`nlp.solve_batch`): a chunk iterates only until its own slowest
-# member has converged, and 16 problems' iterates stay in cache. On the 2-core CPU a batch of
-# 256 solves 1.8x faster per problem in chunks of 8-16 than in one vmap (README, "Benchmark").
+# Problems per device per compiled call (`sharding.map_in_chunks`): a block iterates only until
+# its own slowest member has converged, and 16 problems' iterates stay in cache. On the 2-core
+# CPU, batch 256 solves 1.8x faster per problem in blocks of 8-16 than in one vmap (README,
+# "Benchmark"), and every batch size runs the same compiled program.
 CHUNK_SIZE = 16
 
 
 @functools.cache
 def batch_solver(
-    config: DiscreteConfig = DiscreteConfig(),
-    options: nlp.SolverOptions = nlp.SolverOptions(),
-    chunk_size: int = CHUNK_SIZE,
+    config: DiscreteConfig = DiscreteConfig(), options: nlp.SolverOptions = nlp.SolverOptions()
 ):
-    """A jitted solver for a batch of `PendulumProblem`s (leading axis on every leaf), in
-    vmapped chunks of `chunk_size` (0: one vmap)."""
+    """A jitted solver for a batch of `PendulumProblem`s (leading axis on every leaf)."""
     problem = shooting_problem(config)
 
-    def solver(batch):
-        z0 = jax.vmap(lambda p: initial_guess(p, config))(batch)
-        return nlp.solve_batch(problem, z0, batch, options, chunk_size=chunk_size)
+    def one(p):
+        return nlp.solve(problem, initial_guess(p, config), p, options)
 
-    return jax.jit(solver)
+    return jax.jit(jax.vmap(one))
 
 
 def stack_problems(problems):
@@ -188,7 +185,7 @@ def solve_pendulum(
     convergence report, one per problem, in order.
     """
     batch = stack_problems(problems)
-    res = sharding.shard_map_batch(batch_solver(config, options), batch)
+    res = sharding.map_in_chunks(batch_solver(config, options), batch, CHUNK_SIZE)
     diag = jax.device_get(_diagnostics(config)(res.z[:, :-1], batch))
     res = jax.device_get(res)
     out = []

@@ -14,8 +14,10 @@ from .params import LegParams, natural_frequency, swing_task
 from .plots import muscle_swing, torque_vs_angle, tradeoff
 from .solve import DiscreteConfig, pendulum_problem, solve_pendulum
 
-SMOKE_CONFIG = DiscreteConfig(substeps=10)
 FULL_CONFIG = DiscreteConfig()
+# The smoke run solves fewer problems on the same discretisation, so that it runs the default
+# run's compiled programs (same block shapes, sharding.map_in_chunks) from the cache.
+SMOKE_CONFIG = FULL_CONFIG
 
 
 def _pct(k):

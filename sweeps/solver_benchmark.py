@@ -14,8 +14,10 @@ muscle leg) and the same constraint tolerance (1e-10) for every solver:
   frequency factors 0.8, 0.9, 1.1, 1.2 (repeated as needed), general and positive work.
 
 Solvers:
-- (a) **jaxswing**: one compiled, vmapped call for the whole batch (`solve.batch_solver`,
-  `assist.batch_solver`); compile time reported separately, solve time after warm-up.
+- (a) **jaxswing**: the library's compiled, vmapped solver (`solve.batch_solver`,
+  `assist.batch_solver`) over blocks of `CHUNK_SIZE` problems per device, the CPU split into
+  one JAX device per core (`--cpu-devices`), as the sweep runs it; compile time reported
+  separately, solve time after warm-up.
 - (b) **CasADi + IPOPT**, written the way an expert would: multiple shooting, the integrator
   interval one `casadi.Function` (SX, expanded) mapped over the knots, `expand=True`, the NLP
   built once and re-solved with new parameters. Pendulum: `tests/casadi_reference.py`
@@ -88,11 +90,11 @@ def parse_args(argv=None):
     p.add_argument("--quick", action="store_true", help="small and fast (for the tests)")
     p.add_argument("--skip-muscle", action="store_true", help="pendulum only")
     p.add_argument(
-        "--host-devices",
+        "--cpu-devices",
         type=int,
         default=0,
         help="split the CPU into this many JAX devices and shard jaxswing's batches over them "
-        "(XLA_FLAGS=--xla_force_host_platform_device_count; CasADi and scipy stay serial)",
+        "(default 0: one per core, as the sweep does; 1: one device). CasADi and scipy stay serial",
     )
     args = p.parse_args(argv)
     if args.quick:
@@ -102,6 +104,8 @@ def parse_args(argv=None):
     for b in args.batches + [args.muscle_batch]:
         if b < 2 or b % 2:
             p.error(f"batch sizes must be even and ≥ 2, got {b}")
+    if args.cpu_devices < 0:
+        p.error(f"--cpu-devices must be 0 (one per core) or positive, got {args.cpu_devices}")
     return args
 
 
@@ -145,31 +149,39 @@ def pendulum_cases(batch):
     return [(float(k), pw) for pw in (False, True) for k in ks]
 
 
-def compiled_batch_call(solver, batch):
-    """(compile seconds, a call on `batch` returning host results), sharded over devices if
-    there are several (`jaxswing.sharding`)."""
+def compiled_batch_call(solver, batch, chunk_size):
+    """(compile seconds, a call on `batch` returning host results): blocks of `chunk_size`
+    problems per device, as the library runs them (`jaxswing.sharding.map_in_chunks`)."""
     import jax
+    import jax.numpy as jnp
 
     from jaxswing import sharding
 
     t0 = time.perf_counter()
-    if jax.device_count() == 1:
-        compiled = solver.lower(batch).compile()
-        call = lambda: jax.block_until_ready(compiled(batch))
-    else:
-        laid_out, n = sharding.shard_batch(batch)
-        compiled = sharding.sharded_function(solver).lower(laid_out).compile()
-        call = lambda: sharding.unpad_batch(jax.block_until_ready(compiled(laid_out)), n)
+    blocks, n = sharding.chunk_blocks(batch, chunk_size)
+    fn = solver if jax.device_count() == 1 else sharding.sharded_function(solver)
+    compiled = fn.lower(blocks[0]).compile()
+
+    def call():
+        outs = jax.block_until_ready([compiled(b) for b in blocks])
+        return jax.tree.map(lambda *xs: jnp.concatenate(xs)[:n], *outs)
+
     return time.perf_counter() - t0, call
 
 
 def jaxswing_pendulum(cases, repeats):
     import jax
 
-    from jaxswing.solve import DiscreteConfig, batch_solver, pendulum_problem, stack_problems
+    from jaxswing.solve import (
+        CHUNK_SIZE,
+        DiscreteConfig,
+        batch_solver,
+        pendulum_problem,
+        stack_problems,
+    )
 
     batch = stack_problems([pendulum_problem("rms", pw, k) for k, pw in cases])
-    compile_s, call = compiled_batch_call(batch_solver(DiscreteConfig()), batch)
+    compile_s, call = compiled_batch_call(batch_solver(DiscreteConfig()), batch, CHUNK_SIZE)
     res = call()  # warm-up
     solve_s = median_time(call, repeats)
     res = jax.device_get(res)
@@ -373,7 +385,9 @@ def jaxswing_muscle(cases, substeps, repeats):
     from jaxswing import assist
 
     problems = eq3_problems(cases, substeps)
-    compile_s, call = compiled_batch_call(assist.batch_solver(substeps, N_KNOTS), problems)
+    compile_s, call = compiled_batch_call(
+        assist.batch_solver(substeps, N_KNOTS), problems, assist.CHUNK_SIZE
+    )
     res = call()
     solve_s = median_time(call, repeats)
     res = jax.device_get(res)
@@ -848,9 +862,9 @@ def machine_info():
 
 def main(argv=None):
     args = parse_args(argv)
-    if args.host_devices > 1:
-        flag = f"--xla_force_host_platform_device_count={args.host_devices}"
-        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + flag).strip()
+    from jaxswing import sharding
+
+    sharding.cpu_devices_per_core(args.cpu_devices)  # before JAX runs anything
     import jax  # noqa: F401
 
     import jaxswing  # noqa: F401  (float64)

@@ -42,6 +42,12 @@ SCRIPT = textwrap.dedent(
     out["iterations_equal"] = bool(np.array_equal(plain.iterations, sharded.iterations))
     out["converged_equal"] = bool(np.array_equal(plain.converged, sharded.converged))
     out["all_converged"] = bool(np.all(plain.converged))
+    # Blocks of 2 rows per device (two calls of 4 rows, the second padded), as the library runs.
+    chunked = jax.device_get(sharding.map_in_chunks(solver, batch, 2))
+    out["chunked_z"] = float(np.max(np.abs(np.asarray(plain.z) - np.asarray(chunked.z))))
+    out["chunked_iterations_equal"] = bool(
+        np.array_equal(plain.iterations, chunked.iterations)
+    )
     print(json.dumps(out))
     """
 )
@@ -64,6 +70,7 @@ def test_sharded_pendulum_batch_equals_unsharded_on_two_cpu_devices():
     assert out["all_converged"] and out["iterations_equal"] and out["converged_equal"]
     for name in ("z", "objective", "eq_multipliers", "ineq_multipliers", "max_violation"):
         assert out[name] <= 1e-12, (name, out[name])
+    assert out["chunked_z"] <= 1e-12 and out["chunked_iterations_equal"]
 
 
 def test_one_device_is_the_plain_call():
@@ -94,3 +101,19 @@ def test_cpu_devices_per_core_sets_the_host_device_flag(monkeypatch):
     cores = len(os.sched_getaffinity(0))
     assert sharding.cpu_devices_per_core(0) == cores
     assert os.environ["XLA_FLAGS"].endswith(f"--xla_force_host_platform_device_count={cores}")
+
+
+def test_map_in_chunks_calls_one_shape_and_equals_the_whole_call():
+    shapes = []
+
+    def fn(tree):
+        shapes.append(tree["a"].shape)
+        return {"y": jnp.sin(tree["a"]) + tree["b"].sum(axis=1), "empty": tree["b"][:, :0]}
+
+    tree = {"a": jnp.arange(11.0), "b": jnp.arange(22.0).reshape(11, 2)}
+    one = sharding.batch_mesh(jax.devices()[:1])
+    out = sharding.map_in_chunks(fn, tree, 4, mesh=one)
+    assert shapes == [(4,), (4,), (4,)]  # 11 rows: three blocks of 4, the last padded
+    whole = fn(tree)
+    np.testing.assert_array_equal(out["y"], whole["y"])
+    assert out["empty"].shape == (11, 0)
