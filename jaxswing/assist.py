@@ -136,7 +136,7 @@ def shooting_problem(
 # Problems per device per compiled call (`sharding.map_in_chunks`): a block iterates only until
 # its own slowest member has converged (eq. 3 takes 7-17 iterations across weights and work
 # modes), and every batch size runs the same compiled program.
-CHUNK_SIZE = 8
+CHUNK_SIZE = 4
 
 
 @functools.cache
@@ -199,7 +199,8 @@ def stack(trees):
 def solve_eq3(
     models, weights, positive_work, substeps: int = DEFAULT_SUBSTEPS, options=nlp.SolverOptions()
 ):
-    """Solve eq. 3 for lists of (calibrated model, w, positive_work) in one compiled call.
+    """Solve eq. 3 for lists of (calibrated model, w, positive_work) with one compiled program
+    (blocks of `CHUNK_SIZE` per device, `sharding.map_in_chunks`).
 
     **Returns:** a list of dicts (torques, RMS τ_b assisted and unassisted, PR, motor
     effort, timing error, end state, convergence report), in order.

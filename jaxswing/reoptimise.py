@@ -235,7 +235,8 @@ def onehot(family):
 
 
 def reoptimise(models, families, start_params, positive_work, w, scales, substeps=DEFAULT_SUBSTEPS):
-    """Re-optimise fitted family profiles on the muscle leg with eq. 3, in one compiled call.
+    """Re-optimise fitted family profiles on the muscle leg with eq. 3, with one compiled
+    program (blocks of `CHUNK_SIZE` per device).
 
     **Arguments:**
     - `models`: one calibrated `MuscleLeg` per problem.

@@ -179,7 +179,8 @@ def stack_problems(problems):
 def solve_pendulum(
     problems, config: DiscreteConfig = DiscreteConfig(), options=nlp.SolverOptions()
 ):
-    """Solve a list of problems in one compiled, vmapped call.
+    """Solve a list of problems with one compiled, vmapped program (blocks of
+    `CHUNK_SIZE` per device, `sharding.map_in_chunks`).
 
     **Returns:** a list of dicts with the knot torques, exact costs, end-state errors and the
     convergence report, one per problem, in order.

@@ -64,10 +64,10 @@ def header(freqs, smoke):
 
 
 def pendulum_stage(freqs, costs, out, smoke, progress):
-    """Every (cost, work mode, frequency) pendulum optimum in one compiled call."""
+    """Every (cost, work mode, frequency) pendulum optimum with one compiled solver."""
     config = SMOKE_CONFIG if smoke else FULL_CONFIG
     cases = [(c, pw, k) for c in costs for pw in (False, True) for k in freqs]
-    progress(f"pendulum: solving {len(cases)} problems in one batch (compile included)")
+    progress(f"pendulum: solving {len(cases)} problems (compile included)")
     results = solve_pendulum([pendulum_problem(c, pw, k) for c, pw, k in cases], config)
     nf = float(natural_frequency())
     entries = []
@@ -160,7 +160,7 @@ def muscle_stage(freqs, out, smoke, progress):
     weights = sorted(set(SMOKE_WEIGHTS if smoke else WEIGHTS) | {DEFAULT_W})
     cases = [(w, pw, i) for w in weights for pw in (False, True) for i in range(len(freqs))]
     per = [jax.tree_util.tree_map(lambda x, i=i: x[i], models) for _, _, i in cases]
-    progress(f"muscle: solving {len(cases)} eq. 3 problems in one batch (compile included)")
+    progress(f"muscle: solving {len(cases)} eq. 3 problems (compile included)")
     results = solve_eq3(per, [w for w, _, _ in cases], [pw for _, pw, _ in cases])
     entries = []
     for (w, pw, i), r in zip(cases, results):
