@@ -150,9 +150,9 @@ def initial_guess(problem: PendulumProblem, config: DiscreteConfig = DiscreteCon
 
 
 # Problems per device per compiled call (`sharding.map_in_chunks`): a block iterates only until
-# its own slowest member has converged, and 16 problems' iterates stay in cache. On the 2-core
-# CPU, batch 256 solves 1.8x faster per problem in blocks of 8-16 than in one vmap (README,
-# "Benchmark"), and every batch size runs the same compiled program.
+# its own slowest member has converged, and 16 problems' iterates stay in cache: on one device
+# of the 2-core CPU, batch 256 took 4.3 ms per problem in blocks of 16 against 7.8 ms in one
+# vmap (2026-12-14). Every batch size runs the same compiled program.
 CHUNK_SIZE = 16
 
 
