@@ -468,6 +468,9 @@ class _Shooting:
         self.p, self.params = problem, params
         # interval_inputs is linear: its Jacobian (N, n_v, n) is a constant.
         self.vz = jax.jacfwd(lambda z: problem.interval_inputs(z, params))(z0)
+        # Whether the outputs themselves have curvature along X that the Hessian must take
+        # through the states' sensitivities (all but a split objective with affine constraints).
+        self.curved_outputs = problem.stage_objective is None or not problem.affine_constraints
 
     def _out(self, z, states):
         f, c, h = self.p.outputs(z, states, self.params)
@@ -528,10 +531,9 @@ class _Shooting:
         jac_ch = jax.vmap(lin)(jnp.eye(n, dtype=z.dtype), xz)  # (n, m_eq + m_in)
         values = jnp.concatenate([f[None], ch])
         jac = jnp.concatenate([grad[None], jac_ch.T])
-        # The Hessian needs the states' sensitivities only for the outputs' own curvature;
-        # not carrying them through the solver's loop saves n·N·(S+1)·n_x per problem.
-        keep_xz = self.p.stage_objective is None or not self.p.affine_constraints
-        return values, jac, (states, xi, jac_int, sens, xz if keep_xz else None)
+        # Not carrying the states' sensitivities through the solver's loop when the Hessian does
+        # not need them saves n·N·(S+1)·n_x per problem.
+        return values, jac, (states, xi, jac_int, sens, xz if self.curved_outputs else None)
 
     def hessian(self, z, weights, cache):
         states, xi, jac_int, sens, xz = cache
@@ -560,6 +562,7 @@ class _Shooting:
             h_out, lagrangian = 0.0, lambda z, x: weights[0] * self._objective(z, x)
         else:
             h_out, lagrangian = 0.0, lambda z, x: weights @ self._out(z, x)
+        assert (lagrangian is not None) == self.curved_outputs
         if lagrangian is not None:
             _, hvp = jax.linearize(jax.grad(lagrangian, argnums=(0, 1)), z, states)
             kz, kx = jax.vmap(hvp)(jnp.eye(n, dtype=z.dtype), xz)

@@ -54,13 +54,15 @@ def cpu_devices_per_core(count: int = 0) -> int:
     import os
 
     if count <= 0:
-        count = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+        count = (
+            len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+        ) or 1
     flags = [
         f
         for f in os.environ.get("XLA_FLAGS", "").split()
         if not f.startswith("--xla_force_host_platform_device_count")
     ]
-    flags.append(f"--xla_force_host_platform_device_count={max(1, count)}")
+    flags.append(f"--xla_force_host_platform_device_count={count}")
     os.environ["XLA_FLAGS"] = " ".join(flags)
     return count
 
@@ -160,6 +162,11 @@ def chunk_blocks(tree, chunk_size: int, mesh: Mesh | None = None):
     return [shard_batch(b, mesh)[0] if mesh.size > 1 else b for b in blocks], n
 
 
+def join_blocks(outs, n: int):
+    """The outputs of [`chunk_blocks`][]'s blocks joined along the batch axis, padding dropped."""
+    return jax.tree.map(lambda *xs: jnp.concatenate(xs)[:n], *outs)
+
+
 def map_in_chunks(fn: Callable, tree, chunk_size: int, mesh: Mesh | None = None):
     """[`shard_map_batch`][] one block of `chunk_size` rows per device at a time.
 
@@ -176,7 +183,7 @@ def map_in_chunks(fn: Callable, tree, chunk_size: int, mesh: Mesh | None = None)
         from jax.experimental import multihost_utils
 
         outs = [multihost_utils.process_allgather(o, tiled=True) for o in outs]
-    return jax.tree.map(lambda *xs: jnp.concatenate(xs)[:n], *outs)
+    return join_blocks(outs, n)
 
 
 def sharded_function(fn: Callable, n_args: int = 1, mesh: Mesh | None = None):

@@ -153,7 +153,6 @@ def compiled_batch_call(solver, batch, chunk_size):
     """(compile seconds, a call on `batch` returning host results): blocks of `chunk_size`
     problems per device, as the library runs them (`jaxswing.sharding.map_in_chunks`)."""
     import jax
-    import jax.numpy as jnp
 
     from jaxswing import sharding
 
@@ -163,8 +162,7 @@ def compiled_batch_call(solver, batch, chunk_size):
     compiled = fn.lower(blocks[0]).compile()
 
     def call():
-        outs = jax.block_until_ready([compiled(b) for b in blocks])
-        return jax.tree.map(lambda *xs: jnp.concatenate(xs)[:n], *outs)
+        return sharding.join_blocks(jax.block_until_ready([compiled(b) for b in blocks]), n)
 
     return time.perf_counter() - t0, call
 
