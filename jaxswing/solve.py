@@ -164,9 +164,21 @@ def batch_solver(
     problem = shooting_problem(config)
 
     def one(p):
-        return nlp.solve(problem, initial_guess(p, config), p, options)
+        return nlp.solve(problem, initial_guess(p, config), p, options, active_rows(p, config))
 
     return jax.jit(jax.vmap(one))
+
+
+def active_rows(p: PendulumProblem, config: DiscreteConfig = DiscreteConfig()):
+    """Which inequality rows of `_outputs` a problem has: the positive-work rows for positive
+    work, the peak epigraph rows for the peak cost. The others are absent to the solver, so a
+    general problem needs no barrier iterations for rows that are not there (a constant row
+    would be, and its multiplier would have to be driven to 0 through the whole barrier
+    schedule: 7-9 iterations instead of 3-5 for the general minimum-RMS problems)."""
+    n_pw = config.n_knots + config.n_knots * config.substeps - 1
+    peak = p.cost_weights[COSTS.index("peak")] > 0.5
+    pw = p.positive_work > 0.5
+    return jnp.concatenate([jnp.full(n_pw, pw), jnp.full(2 * config.n_knots, peak)])
 
 
 def stack_problems(problems):

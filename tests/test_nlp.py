@@ -113,6 +113,33 @@ def test_solve_batch_without_equality_constraints():
     np.testing.assert_allclose(chunks.ineq_multipliers[:, 0], 2 * t, atol=1e-6)
 
 
+def test_absent_rows_are_ignored_and_cost_no_barrier_iterations():
+    """`ineq_active=False` removes a row: the unconstrained optimum, a zero multiplier, and
+    no iterations spent driving a constant row's multiplier to 0."""
+    a = jnp.asarray([0.5, 2.0])  # both would have z₀ + z₁ ≤ 1 active
+    z0 = jnp.zeros((2, 2))
+
+    def solve(row_value, active):
+        def problem(z, a):
+            f, c, h = _projection_problem(z, a)
+            return f, c, jnp.full_like(h, row_value) if row_value is not None else h
+
+        act = jnp.full((2, 1), active)
+        return jax.device_get(
+            jax.jit(jax.vmap(lambda z, a, m: nlp.solve(problem, z, a, ineq_active=m)))(z0, a, act)
+        )
+
+    absent = solve(None, False)
+    assert np.all(absent.converged)
+    np.testing.assert_allclose(absent.z, np.stack([a, 2 * a], axis=1), atol=1e-9)
+    np.testing.assert_array_equal(absent.ineq_multipliers, 0.0)
+    constant = solve(1.0, True)  # the same optimum through a row that is never active
+    np.testing.assert_allclose(constant.z, absent.z, atol=1e-7)
+    assert np.all(absent.iterations < constant.iterations)
+    present = solve(None, True)
+    np.testing.assert_allclose(present.z.sum(axis=1), 1.0, atol=1e-9)
+
+
 def test_dense_linear_algebra_equals_numpy():
     rng = np.random.default_rng(3)
     for n in (1, 2, 7, 21):

@@ -1,5 +1,6 @@
 """The constrained optimiser: analytic limit, independent solver, constraints, batching."""
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
 import scipy.linalg
@@ -8,7 +9,14 @@ from casadi_reference import solve_min_rms
 from jaxswing.nlp import SolverOptions
 from jaxswing.params import FREQUENCY_FACTORS as DEFAULT_FREQS
 from jaxswing.params import LegParams, swing_task
-from jaxswing.solve import DiscreteConfig, pendulum_problem, solve_pendulum
+from jaxswing.solve import (
+    DiscreteConfig,
+    _problem,
+    active_rows,
+    initial_guess,
+    pendulum_problem,
+    solve_pendulum,
+)
 
 
 def closed_form_min_effort(k, n=20, leg=LegParams()):
@@ -88,3 +96,31 @@ def test_unconverged_problem_is_flagged():
     )
     assert not r["converged"]
     assert r["iterations"] == 3
+
+
+def test_absent_rows_are_the_masked_ones_and_leave_the_optimum():
+    """`active_rows` marks exactly the rows `_outputs` replaces by a constant, and solving
+    without them (what `solve_pendulum` does) gives the optimum of the constant-row problem."""
+    import functools
+
+    import jax
+
+    from jaxswing import nlp
+
+    config = DiscreteConfig(substeps=10)
+    black_box = functools.partial(_problem, config=config)
+    for cost, pw in [("rms", False), ("peak", False), ("rms", True), ("peak", True)]:
+        p = pendulum_problem(cost, pw, 0.9)
+        z = initial_guess(p, config) + 7.0  # far from every row's constant
+        _, _, h = black_box(z, p)
+        active = np.asarray(active_rows(p, config))
+        assert active.shape == h.shape
+        np.testing.assert_array_equal(np.asarray(h)[~active], 1.0)
+        assert np.all(np.asarray(h)[active] != 1.0)
+        masked, constant = (
+            jax.device_get(nlp.solve(black_box, initial_guess(p, config), p, ineq_active=m))
+            for m in (jnp.asarray(active), None)
+        )
+        assert masked.converged and constant.converged
+        np.testing.assert_allclose(masked.z, constant.z, rtol=0, atol=1e-6)
+        assert masked.iterations <= constant.iterations
