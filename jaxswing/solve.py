@@ -145,7 +145,11 @@ def initial_guess(problem: PendulumProblem, config: DiscreteConfig = DiscreteCon
     leg = problem.leg
     u = leg.inertia_kg_m2 * accel + leg.mass_kg * leg.g_m_s2 * leg.length_m * jnp.sin(theta)
     u = jnp.where(problem.positive_work > 0.5, jnp.maximum(u, 0.0) + 0.5, u)
-    t = jnp.max(jnp.abs(u)) * 1.2 + 1.0
+    # The epigraph bound starts strictly above |u| for the peak cost; for the others only
+    # its t² term acts, so it starts at that term's minimum (a large start would make
+    # Newton's first step on it hit the step cap, which shortens the whole step).
+    peak = problem.cost_weights[COSTS.index("peak")] > 0.5
+    t = jnp.where(peak, jnp.max(jnp.abs(u)) * 1.2 + 1.0, 0.0)
     return jnp.concatenate([u, t[None]])
 
 

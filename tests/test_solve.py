@@ -124,3 +124,15 @@ def test_absent_rows_are_the_masked_ones_and_leave_the_optimum():
         assert masked.converged and constant.converged
         np.testing.assert_allclose(masked.z, constant.z, rtol=0, atol=1e-6)
         assert masked.iterations <= constant.iterations
+
+
+def test_every_cost_converges_across_the_frequency_range():
+    """All six costs in both work modes over 0.7-1.3 NF (an epigraph bound started far
+    from its optimum once cost energy, PW, 150 iterations without converging at 0.9 NF)."""
+    from jaxswing.costs import COSTS
+
+    cases = [(c, pw, k) for c in COSTS for pw in (False, True) for k in np.linspace(0.7, 1.3, 7)]
+    results = solve_pendulum([pendulum_problem(c, pw, k) for c, pw, k in cases])
+    bad = [case for case, r in zip(cases, results) if not r["converged"]]
+    assert not bad
+    assert max(r["iterations"] for r in results) <= 80
