@@ -74,11 +74,18 @@ def test_adaptive_reference_under_jit_with_many_saves():
     """Save times computed as t0 + frac·Δt must not fall outside the solve's interval."""
     T = 0.505
     fn = jax.jit(
-        lambda u: rollout_diffrax(
-            field, X0, u, T, LEG, 40,
-            solver=diffrax.Dopri8(),
-            stepsize_controller=diffrax.PIDController(rtol=1e-10, atol=1e-10),
-        ).final_state
+        lambda u: (
+            rollout_diffrax(
+                field,
+                X0,
+                u,
+                T,
+                LEG,
+                40,
+                solver=diffrax.Dopri8(),
+                stepsize_controller=diffrax.PIDController(rtol=1e-10, atol=1e-10),
+            ).final_state
+        )
     )
     ref = rollout(field, X0, U, T, LEG, 40).final_state
     assert float(jnp.max(jnp.abs(fn(U) - ref))) < 1e-8
