@@ -90,6 +90,62 @@ jax.tree_util.register_dataclass(
 
 
 @dataclasses.dataclass(frozen=True)
+class _Rows:
+    """The inequalities' Jacobian (m_in, n): `dense` rows, then (optionally) a
+    `ShootingProblem`'s path rows, row (k, i, p) = g[k, i, p] @ sens[k], kept in that factored
+    form. The solver needs only J·dz, Jᵀw and JᵀΣJ; for the path rows these cost
+    N·(n_x + n_v)·n instead of N·(S+1)·n_p·n, and JᵀΣJ is N small blocks
+    Σ_k S_kᵀ (Σ_{i,p} σ g gᵀ) S_k instead of a product over all N·(S+1)·n_p rows."""
+
+    dense: jax.Array  # (m_dense, n)
+    g: jax.Array | None = None  # (N, S+1, n_p, n_x + n_v)
+    sens: jax.Array | None = None  # (N, n_x + n_v, n)
+
+    def _split(self, w):
+        m = self.dense.shape[0]
+        return w[:m], (None if self.g is None else w[m:].reshape(self.g.shape[:3]))
+
+    def matvec(self, dz):
+        out = self.dense @ dz
+        if self.g is None:
+            return out
+        path = jnp.einsum("kipb,kb->kip", self.g, self.sens @ dz)
+        return jnp.concatenate([out, path.reshape(-1)])
+
+    def rmatvec(self, w):
+        w_dense, w_path = self._split(w)
+        out = self.dense.T @ w_dense
+        if self.g is None:
+            return out
+        return out + jnp.einsum("kbn,kb->n", self.sens, jnp.einsum("kipb,kip->kb", self.g, w_path))
+
+    def gram(self, sigma):
+        """Jᵀ diag(σ) J."""
+        s_dense, s_path = self._split(sigma)
+        out = self.dense.T @ (s_dense[:, None] * self.dense)
+        if self.g is None:
+            return out
+        blocks = jnp.einsum("kipa,kip,kipb->kab", self.g, s_path, self.g)
+        return out + jnp.einsum("kan,kab,kbm->nm", self.sens, blocks, self.sens)
+
+    def mask(self, active):
+        """The rows where `active` is False set to 0."""
+        a_dense, a_path = self._split(active)
+        dense = jnp.where(a_dense[:, None], self.dense, 0.0)
+        g = None if self.g is None else jnp.where(a_path[..., None], self.g, 0.0)
+        return _Rows(dense, g, self.sens)
+
+    def to_dense(self):
+        if self.g is None:
+            return self.dense
+        path = jnp.einsum("kipb,kbn->kipn", self.g, self.sens)
+        return jnp.concatenate([self.dense, path.reshape(-1, self.dense.shape[1])])
+
+
+jax.tree_util.register_dataclass(_Rows, data_fields=["dense", "g", "sens"], meta_fields=[])
+
+
+@dataclasses.dataclass(frozen=True)
 class ShootingProblem:
     """A single-shooting problem whose trajectory is a chain of knot intervals.
 
@@ -114,6 +170,13 @@ class ShootingProblem:
     intervals' own n_x + n_v directions instead of n directions through the whole grid).
     `outputs` still gives the values and first derivatives; the split is used for the
     Hessian only, so it must be exact (test it against the black box).
+
+    Optionally, `path_constraints(x, v_k, k, i, params) -> (n_p,)` are inequality rows (≥ 0)
+    at every grid state x = X[k][i], **affine** in (x, v_k): they follow the
+    outputs' h rows, in (k, i, p) order, N·(S+1)·n_p of them (mark the ones a problem does
+    not have, e.g. duplicated interval end points, with `solve`'s `ineq_active`). The solver
+    keeps their Jacobian factored through the intervals (`_Rows`), which for a few hundred
+    path rows is much cheaper than the dense rows the same constraints would be in `outputs`.
     """
 
     interval: Callable
@@ -123,6 +186,7 @@ class ShootingProblem:
     affine_constraints: bool = False
     knot_objective: Callable | None = None
     stage_objective: Callable | None = None
+    path_constraints: Callable | None = None
 
     def rollout(self, z, params):
         """The states X (N, S+1, n_x) on every interval's grid."""
@@ -136,8 +200,18 @@ class ShootingProblem:
         _, states = jax.lax.scan(step, self.initial_state(params), (jnp.arange(v.shape[0]), v))
         return states
 
+    def path_rows(self, z, states, params):
+        """The path constraints' values at every grid state, (N·(S+1)·n_p,)."""
+        return _at_grid_points(
+            self.path_constraints, states, self.interval_inputs(z, params), params
+        )[0].reshape(-1)
+
     def __call__(self, z, params):
-        return self.outputs(z, self.rollout(z, params), params)
+        states = self.rollout(z, params)
+        f, c, h = self.outputs(z, states, params)
+        if self.path_constraints is not None:
+            h = jnp.concatenate([h, self.path_rows(z, states, params)])
+        return f, c, h
 
 
 def solve(
@@ -180,17 +254,18 @@ def solve(
 
     def derivatives(z, cache):
         """Values and first derivatives of f, c, h (and the cache the Hessian reuses)."""
-        values, jac, cache = ev.derivatives(z, cache)
+        values, jac, path, cache = ev.derivatives(z, cache)
         (f, c, h), (grad, jc, jh) = split(values), split(jac)
+        jh = _Rows(jh, *path)
         if ineq_active is not None:
-            h, jh = mask_h(h), jnp.where(active[:, None], jh, 0.0)
+            h, jh = mask_h(h), jh.mask(active)
         return (f, c, h, grad, jc, jh), cache
 
     def merit(f, c, h, s, mu, nu):
         return f - mu * jnp.sum(jnp.log(s)) + nu * (jnp.sum(jnp.abs(c)) + jnp.sum(jnp.abs(h - s)))
 
     def errors(grad, jc, jh, c, h, s, y, lam, mu):
-        r_dual = grad - jc.T @ y - jh.T @ lam
+        r_dual = grad - jc.T @ y - jh.rmatvec(lam)
         # IPOPT's scaled optimality error: large multipliers inflate the dual residual.
         scale = (
             jnp.maximum(100.0, (jnp.sum(jnp.abs(y)) + jnp.sum(jnp.abs(lam))) / max(m_eq + m_in, 1))
@@ -215,16 +290,16 @@ def solve(
         # Levenberg-style damping after short steps (`rho`, below), relative to the Lagrangian's
         # curvature (not the barrier's, which is huge along active bounds).
         damping = rho * jnp.maximum(jnp.max(jnp.abs(jnp.diagonal(hl))), o.inertia_floor)
-        w = hl + jh.T @ (sigma[:, None] * jh) + damping * jnp.eye(n)
+        w = hl + jh.gram(sigma) + damping * jnp.eye(n)
         w = w + _inertia_shift(w, jc, o.inertia_floor) * jnp.eye(n)
-        rhs = -grad + jc.T @ y + jh.T @ (mu / s - sigma * (h - s))
+        rhs = -grad + jc.T @ y + jh.rmatvec(mu / s - sigma * (h - s))
         if m_eq:
             kkt = jnp.block([[w, jc.T], [jc, -1e-14 * jnp.eye(m_eq)]])
             sol = _solve(kkt, jnp.concatenate([rhs, -c]))
             dz, dy = sol[:n], -sol[n:]
         else:
             dz, dy = _solve(w, rhs), jnp.zeros(0, z.dtype)
-        ds = jh @ dz + (h - s)
+        ds = jh.matvec(dz) + (h - s)
         dlam = mu / s - lam - sigma * ds
         if ineq_active is not None:
             dlam = jnp.where(active, dlam, 0.0)
@@ -379,7 +454,7 @@ def solve(
         ineq_multipliers=lam,
         iterations=it,
         max_violation=jnp.maximum(_amax(c), jnp.max(-h, initial=0.0)),
-        dual_infeasibility=jnp.max(jnp.abs(grad - jc.T @ y - jh.T @ lam)),
+        dual_infeasibility=jnp.max(jnp.abs(grad - jc.T @ y - jh.rmatvec(lam))),
         converged=done,
     )
 
@@ -439,7 +514,7 @@ class _BlackBox:
         return self.fch(z), ()
 
     def derivatives(self, z, cache):
-        return self.fch(z), jax.jacfwd(self.fch)(z), ()
+        return self.fch(z), jax.jacfwd(self.fch)(z), (), ()
 
     def hessian(self, z, weights, cache):
         return jax.hessian(lambda z: weights @ self.fch(z))(z)
@@ -476,6 +551,12 @@ class _Shooting:
         f, c, h = self.p.outputs(z, states, self.params)
         return jnp.concatenate([f[None], c, h])
 
+    def _values(self, z, states):
+        out = self._out(z, states)
+        if self.p.path_constraints is None:
+            return out
+        return jnp.concatenate([out, self.p.path_rows(z, states, self.params)])
+
     def _objective(self, z, states):
         return self.p.outputs(z, states, self.params)[0]
 
@@ -485,7 +566,7 @@ class _Shooting:
 
     def values(self, z):
         states = self.p.rollout(z, self.params)
-        return self._out(z, states), states
+        return self._values(z, states), states
 
     def _interval(self, k, xi, nx):
         return self.p.interval(xi[:nx], xi[nx:], k, self.params)
@@ -528,12 +609,23 @@ class _Shooting:
             gz, gx = f_vjp(jnp.ones_like(f))
             grad = gz + jnp.einsum("kia,nkia->n", gx, xz)
         ch, lin = jax.linearize(self._constraints, z, states)
-        jac_ch = jax.vmap(lin)(jnp.eye(n, dtype=z.dtype), xz)  # (n, m_eq + m_in)
+        jac_ch = jax.vmap(lin)(jnp.eye(n, dtype=z.dtype), xz)  # (n, m_eq + m_out)
         values = jnp.concatenate([f[None], ch])
         jac = jnp.concatenate([grad[None], jac_ch.T])
+        path = ()
+        if self.p.path_constraints is not None:
+            # Row (k, i, p) of the path constraints is g[k, i, p] @ S_k, with
+            # g = ∂path/∂x J_k[i] + ∂path/∂v (constant factors of an affine constraint).
+            values = jnp.concatenate([values, self.p.path_rows(z, states, self.params)])
+            _, (dx, dv) = _at_grid_points(self.p.path_constraints, states, v, self.params, True)
+            g = jnp.einsum("kipa,kiab->kipb", dx, jac_int) + jnp.pad(
+                dv, ((0, 0), (0, 0), (0, 0), (nx, 0))
+            )
+            path = (g, sens)
         # Not carrying the states' sensitivities through the solver's loop when the Hessian does
         # not need them saves n·N·(S+1)·n_x per problem.
-        return values, jac, (states, xi, jac_int, sens, xz if self.curved_outputs else None)
+        cache = (states, xi, jac_int, sens, xz if self.curved_outputs else None)
+        return values, jac, path, cache
 
     def hessian(self, z, weights, cache):
         states, xi, jac_int, sens, xz = cache
@@ -543,8 +635,10 @@ class _Shooting:
 
         # a = ∂G/∂X for the whole Lagrangian (the constraints' multipliers weight the curvature
         # of the dynamics even where the constraints are affine in the states).
-        _, out_vjp = jax.vjp(self._out, z, states)
-        _, a = out_vjp(weights)
+        _, values_vjp = jax.vjp(self._values, z, states)
+        _, a = values_vjp(weights)
+        # The path rows are affine in (x, v): beyond a, they add no curvature of their own.
+        weights = weights[: jax.eval_shape(self._out, z, states).shape[0]]
 
         split = self.p.stage_objective is not None
         v = xi[:, nx:]
@@ -595,6 +689,22 @@ class _Shooting:
         )
         h_dyn = jnp.einsum("kbn,kbm->nm", sens, jnp.einsum("kbc,kcm->kbm", h_int, sens))
         return h_out + h_dyn
+
+
+def _at_grid_points(path_constraints, states, v, params, jacobians=False):
+    """Path constraints at every grid state, (N, S+1, n_p), and with `jacobians` their
+    derivatives ∂/∂x (N, S+1, n_p, n_x) and ∂/∂v (N, S+1, n_p, n_v)."""
+    point = lambda x, vk, k, i: path_constraints(x, vk, k, i, params)
+    if jacobians:
+        fn = lambda x, vk, k, i: (
+            point(x, vk, k, i),
+            jax.jacfwd(point, argnums=(0, 1))(x, vk, k, i),
+        )
+    else:
+        fn = lambda x, vk, k, i: (point(x, vk, k, i), None)
+    n, s1 = states.shape[:2]
+    per_interval = jax.vmap(fn, in_axes=(0, None, None, 0))
+    return jax.vmap(per_interval, in_axes=(0, 0, 0, None))(states, v, jnp.arange(n), jnp.arange(s1))
 
 
 def _drop_third(values):

@@ -4,8 +4,11 @@ Unknowns z = (u_1..u_N, t): N knot torques and the epigraph bound t of the peak 
 (t is pinned to 0 by a t² term for the other costs, so every problem has the same shape and
 a batch may mix costs). Constraints: the swing ends at rest at θT (x(0) is fixed by the
 rollout); for positive work, u_k ≥ 0 and ω ≥ 0 at every integrator step except t = 0 and
-t = T (where ω = 0), which together give τ·ω ≥ 0 along the whole trajectory. Masked
-constraints are replaced by the constant 1, which leaves the solution untouched.
+t = T (where ω = 0), which together give τ·ω ≥ 0 along the whole trajectory; for the peak
+cost, −t ≤ u_k ≤ t. The rows are laid out for every problem alike (u rows, peak rows, then
+ω at every grid point, N·(S+1) of them: the solver keeps those factored as path
+constraints); a row a problem does not have holds the constant 1, and `active_rows` marks
+it absent to the solver.
 """
 
 from __future__ import annotations
@@ -78,22 +81,37 @@ def _problem(z, p, config):
 
 
 def _outputs(z, traj, p):
+    objective, terminal, knot_rows = _knot_outputs(z, traj, p)
+    omega_rows = jnp.where(_path_points(*traj.state.shape[:2]), traj.state[..., 1], 1.0)
+    omega_rows = jnp.where(p.positive_work > 0.5, omega_rows, 1.0).reshape(-1)
+    return objective, terminal, jnp.concatenate([knot_rows, omega_rows])
+
+
+def _knot_outputs(z, traj, p):
+    """The objective, the terminal residuals and the rows on z: u ≥ 0 (positive work) and
+    t ∓ u ≥ 0 (peak), the constant 1 where a problem lacks them."""
     u, t = z[:-1], z[-1]
     peak_weight = p.cost_weights[COSTS.index("peak")]
     objective = (
         p.cost_weights @ surrogate_costs(u, t, traj, p.leg, p.task) + (1 - peak_weight) * t**2
     )
     target = jnp.stack([jnp.asarray(p.task.thetaT_rad, float), jnp.zeros(())])
-    omega = traj.state[:, 1:, 1].reshape(-1)[:-1]
-    pw_rows = jnp.concatenate([u, omega])
-    peak_rows = jnp.concatenate([t - u, t + u])
-    inequality = jnp.concatenate(
+    rows = jnp.concatenate(
         [
-            jnp.where(p.positive_work > 0.5, pw_rows, 1.0),
-            jnp.where(peak_weight > 0.5, peak_rows, 1.0),
+            jnp.where(p.positive_work > 0.5, u, 1.0),
+            jnp.where(peak_weight > 0.5, jnp.concatenate([t - u, t + u]), 1.0),
         ]
     )
-    return objective, traj.final_state - target, inequality
+    return objective, traj.final_state - target, rows
+
+
+def _path_points(n_knots, points_per_interval):
+    """(N, S+1) grid points that carry ω ≥ 0: not t = 0, where ω = 0 is fixed, not an
+    interval's first point, which is the previous one's last, and not t = T, where ω = 0 is
+    the terminal constraint."""
+    k = jnp.arange(n_knots)[:, None]
+    i = jnp.arange(points_per_interval)[None, :]
+    return (i > 0) & ~((k == n_knots - 1) & (i == points_per_interval - 1))
 
 
 def shooting_problem(config: DiscreteConfig = DiscreteConfig()) -> nlp.ShootingProblem:
@@ -110,7 +128,11 @@ def shooting_problem(config: DiscreteConfig = DiscreteConfig()) -> nlp.ShootingP
 
     def outputs(z, states, p):
         traj = trajectory_on_grid(states, z[:-1], p.task.swing_time_s, config.interpolation)
-        return _outputs(z, traj, p)
+        return _knot_outputs(z, traj, p)  # the ω rows are path_constraints
+
+    def path_constraints(x, v, k, i, p):
+        point = _path_points(config.n_knots, config.substeps + 1)[k, i]
+        return jnp.where(point & (p.positive_work > 0.5), x[1:2], 1.0)
 
     def knot_objective(z, p):
         peak_weight = p.cost_weights[COSTS.index("peak")]
@@ -131,6 +153,7 @@ def shooting_problem(config: DiscreteConfig = DiscreteConfig()) -> nlp.ShootingP
         affine_constraints=True,
         knot_objective=knot_objective,
         stage_objective=stage_objective,
+        path_constraints=path_constraints,
     )
 
 
@@ -179,10 +202,11 @@ def active_rows(p: PendulumProblem, config: DiscreteConfig = DiscreteConfig()):
     general problem needs no barrier iterations for rows that are not there (a constant row
     would be, and its multiplier would have to be driven to 0 through the whole barrier
     schedule: 7-9 iterations instead of 3-5 for the general minimum-RMS problems)."""
-    n_pw = config.n_knots + config.n_knots * config.substeps - 1
+    n = config.n_knots
     peak = p.cost_weights[COSTS.index("peak")] > 0.5
     pw = p.positive_work > 0.5
-    return jnp.concatenate([jnp.full(n_pw, pw), jnp.full(2 * config.n_knots, peak)])
+    path = _path_points(n, config.substeps + 1) & pw
+    return jnp.concatenate([jnp.full(n, pw), jnp.full(2 * n, peak), path.reshape(-1)])
 
 
 def stack_problems(problems):

@@ -29,8 +29,10 @@ def _relative(a, b):
 @functools.partial(jax.jit, static_argnums=(0, 1))
 def _both(black_box, shooting, z, params, weights):
     a, b = nlp._BlackBox(black_box, params), nlp._Shooting(shooting, params, z)
-    va, ja, _ = a.derivatives(z, None)
-    vb, jb, cache = b.derivatives(z, None)
+    va, ja, _, _ = a.derivatives(z, None)
+    vb, jb, path, cache = b.derivatives(z, None)
+    # The path rows' factored Jacobian, as the dense rows it stands for.
+    jb = jnp.concatenate([jb, nlp._Rows(jb[:0], *path).to_dense()])
     return (va, ja, a.hessian(z, weights, None)), (vb, jb, b.hessian(z, weights, cache))
 
 
@@ -176,3 +178,30 @@ def test_inertia_shift_makes_the_reduced_hessian_positive_definite():
     assert delta > 0 and abs(lowest - 1e-8) < 1e-9
     spd = jnp.asarray(a @ a.T + np.eye(8))
     assert float(nlp._inertia_shift(spd, jc, 1e-8)) == 0.0
+
+
+def test_factored_path_rows_act_as_their_dense_rows():
+    """`_Rows`' J·dz, Jᵀw, JᵀΣJ and mask equal the dense matrix's."""
+    rng = np.random.default_rng(5)
+    n, n_dense, shape = 7, 3, (4, 5, 2)  # N intervals, S+1 points, n_p rows per point
+    rows = nlp._Rows(
+        jnp.asarray(rng.normal(size=(n_dense, n))),
+        jnp.asarray(rng.normal(size=(*shape, 3))),
+        jnp.asarray(rng.normal(size=(shape[0], 3, n))),
+    )
+    dense = np.asarray(rows.to_dense())
+    m = n_dense + int(np.prod(shape))
+    assert dense.shape == (m, n)
+    np.testing.assert_allclose(
+        dense[n_dense : n_dense + 2], np.asarray(rows.g[0, 0] @ rows.sens[0])
+    )
+    dz, w, sigma = rng.normal(size=n), rng.normal(size=m), rng.uniform(0.1, 2.0, size=m)
+    np.testing.assert_allclose(rows.matvec(jnp.asarray(dz)), dense @ dz, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(rows.rmatvec(jnp.asarray(w)), dense.T @ w, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(
+        rows.gram(jnp.asarray(sigma)), dense.T @ (sigma[:, None] * dense), rtol=1e-12, atol=1e-12
+    )
+    active = rng.uniform(size=m) > 0.4
+    np.testing.assert_array_equal(
+        rows.mask(jnp.asarray(active)).to_dense(), np.where(active[:, None], dense, 0.0)
+    )
