@@ -624,11 +624,12 @@ class _Shooting:
             path = (g, sens)
         # Not carrying the states' sensitivities through the solver's loop when the Hessian does
         # not need them saves n·N·(S+1)·n_x per problem.
-        cache = (states, xi, jac_int, sens, xz if self.curved_outputs else None)
+        stage_gx = gx if self.p.stage_objective is not None else None
+        cache = (states, xi, jac_int, sens, xz if self.curved_outputs else None, stage_gx)
         return values, jac, path, cache
 
     def hessian(self, z, weights, cache):
-        states, xi, jac_int, sens, xz = cache
+        states, xi, jac_int, sens, xz, stage_gx = cache
         nx = states.shape[-1]
         ks = jnp.arange(states.shape[0])
         n = z.shape[0]
@@ -641,7 +642,6 @@ class _Shooting:
         weights = weights[: jax.eval_shape(self._out, z, states).shape[0]]
 
         split = self.p.stage_objective is not None
-        v = xi[:, nx:]
         # Curvature of the outputs along V = (I; X_z): the objective's only, if the constraints
         # are affine in (z, X); with a split objective, only what the knot part and the
         # (non-affine) constraints have.
@@ -674,7 +674,7 @@ class _Shooting:
             stage = lambda x, v, k: self.p.stage_objective(x, v, k, self.params)
             # ã already carries the stage terms' first derivatives (they are part of a); take
             # them out of the weights and put the stage terms in whole, for their curvature.
-            a_tilde = a_tilde - weights[0] * jax.vmap(jax.grad(stage))(states, v, ks)
+            a_tilde = a_tilde - weights[0] * stage_gx
 
             def interval_lagrangian(k, b, ak):
                 x = self._interval(k, b, nx)

@@ -57,8 +57,8 @@ def test_shooting_derivatives_equal_the_black_box(calibrated):
     def both(z, p):
         a = nlp._BlackBox(lambda z, p: _problem(z, p, substeps), p)
         b = nlp._Shooting(shooting_problem(substeps), p, z)
-        va, ja, _ = a.derivatives(z, None)
-        vb, jb, cache = b.derivatives(z, None)
+        va, ja, _, _ = a.derivatives(z, None)
+        vb, jb, _, cache = b.derivatives(z, None)  # no path rows
         return (va, ja, a.hessian(z, weights, None)), (vb, jb, b.hessian(z, weights, cache))
 
     for pw in (0.0, 1.0):

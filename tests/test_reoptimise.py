@@ -45,8 +45,8 @@ def _problem(model, family, positive_work=False, substeps=SUBSTEPS):
 def _both(z, p):
     a = nlp._BlackBox(lambda z, p: ro._problem(z, p, DERIVATIVE_SUBSTEPS), p)
     b = nlp._Shooting(ro.shooting_problem(DERIVATIVE_SUBSTEPS), p, z)
-    va, ja, _ = a.derivatives(z, None)
-    vb, jb, cache = b.derivatives(z, None)
+    va, ja, _, _ = a.derivatives(z, None)
+    vb, jb, _, cache = b.derivatives(z, None)  # no path rows
     weights = jnp.concatenate([jnp.ones(1), jnp.linspace(-1.0, 2.0, va.shape[0] - 1)])
     return (va, ja, a.hessian(z, weights, None)), (vb, jb, b.hessian(z, weights, cache))
 
