@@ -46,18 +46,23 @@ def test_grid_lands_on_knot_times():
     np.testing.assert_array_equal(traj.torque_nm, np.repeat(np.asarray(U)[:, None], 21, axis=1))
 
 
-def test_adaptive_reference_agrees():
-    T = swing_task(1.1).swing_time_s
-    ref = rollout_diffrax(
+def _dopri8(u, T, substeps, tol):
+    """An adaptive Dopri8 reference solve, saved on `rollout`'s grid."""
+    return rollout_diffrax(
         field,
         X0,
-        U,
+        u,
         T,
         LEG,
-        20,
+        substeps,
         solver=diffrax.Dopri8(),
-        stepsize_controller=diffrax.PIDController(rtol=1e-12, atol=1e-12),
+        stepsize_controller=diffrax.PIDController(rtol=tol, atol=tol),
     )
+
+
+def test_adaptive_reference_agrees():
+    T = swing_task(1.1).swing_time_s
+    ref = _dopri8(U, T, 20, tol=1e-12)
     fixed = rollout(field, X0, U, T, LEG, 20)
     assert float(jnp.max(jnp.abs(ref.state - fixed.state))) < 1e-8
 
@@ -73,19 +78,6 @@ def test_vmap_equals_loop():
 def test_adaptive_reference_under_jit_with_many_saves():
     """Save times computed as t0 + frac·Δt must not fall outside the solve's interval."""
     T = 0.505
-    fn = jax.jit(
-        lambda u: (
-            rollout_diffrax(
-                field,
-                X0,
-                u,
-                T,
-                LEG,
-                40,
-                solver=diffrax.Dopri8(),
-                stepsize_controller=diffrax.PIDController(rtol=1e-10, atol=1e-10),
-            ).final_state
-        )
-    )
+    fn = jax.jit(lambda u: _dopri8(u, T, 40, tol=1e-10).final_state)
     ref = rollout(field, X0, U, T, LEG, 40).final_state
     assert float(jnp.max(jnp.abs(fn(U) - ref))) < 1e-8
