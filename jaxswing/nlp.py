@@ -29,7 +29,10 @@ derivatives are the same numbers (to round-off) at a fraction of the cost: forwa
 Jacobians and λ-weighted Hessians of each knot interval with respect to its own (n_x + n_v)
 inputs, computed for all intervals at once, then chained (the discrete-time first- and
 second-order adjoint). On the pendulum (21 unknowns, 20 intervals × 20 RK4 steps) that is
-about 3 tangents over 20 steps instead of 21 tangents over 400 steps.
+about 3 tangents over 20 steps instead of 21 tangents over 400 steps. Path constraints on the
+grid states (`ShootingProblem.path_constraints`) keep their Jacobian factored through the
+intervals (`_Rows`), and rows a problem does not have are marked absent (`ineq_active`)
+instead of costing barrier iterations.
 
 **Speed without changing the iterates.** The line search evaluates the full step, then (only
 where it failed) the second-order correction, and only then, while any member of a
