@@ -205,9 +205,8 @@ class ShootingProblem:
 
     def path_rows(self, z, states, params):
         """The path constraints' values at every grid state, (N·(S+1)·n_p,)."""
-        return _at_grid_points(
-            self.path_constraints, states, self.interval_inputs(z, params), params
-        )[0].reshape(-1)
+        point = lambda x, vk, k, i: self.path_constraints(x, vk, k, i, params)
+        return _at_grid_points(point, states, self.interval_inputs(z, params)).reshape(-1)
 
     def __call__(self, z, params):
         states = self.rollout(z, params)
@@ -619,8 +618,11 @@ class _Shooting:
         if self.p.path_constraints is not None:
             # Row (k, i, p) of the path constraints is g[k, i, p] @ S_k, with
             # g = ∂path/∂x J_k[i] + ∂path/∂v (constant factors of an affine constraint).
-            values = jnp.concatenate([values, self.p.path_rows(z, states, self.params)])
-            _, (dx, dv) = _at_grid_points(self.p.path_constraints, states, v, self.params, True)
+            point = lambda x, vk, k, i: self.p.path_constraints(x, vk, k, i, self.params)
+            rows, (dx, dv) = _at_grid_points(
+                lambda *a: (point(*a), jax.jacfwd(point, argnums=(0, 1))(*a)), states, v
+            )  # (N, S+1, n_p); (N, S+1, n_p, n_x), (N, S+1, n_p, n_v)
+            values = jnp.concatenate([values, rows.reshape(-1)])
             g = jnp.einsum("kipa,kiab->kipb", dx, jac_int) + jnp.pad(
                 dv, ((0, 0), (0, 0), (0, 0), (nx, 0))
             )
@@ -694,17 +696,8 @@ class _Shooting:
         return h_out + h_dyn
 
 
-def _at_grid_points(path_constraints, states, v, params, jacobians=False):
-    """Path constraints at every grid state, (N, S+1, n_p), and with `jacobians` their
-    derivatives ∂/∂x (N, S+1, n_p, n_x) and ∂/∂v (N, S+1, n_p, n_v)."""
-    point = lambda x, vk, k, i: path_constraints(x, vk, k, i, params)
-    if jacobians:
-        fn = lambda x, vk, k, i: (
-            point(x, vk, k, i),
-            jax.jacfwd(point, argnums=(0, 1))(x, vk, k, i),
-        )
-    else:
-        fn = lambda x, vk, k, i: (point(x, vk, k, i), None)
+def _at_grid_points(fn, states, v):
+    """`fn(x, v_k, k, i)` at every grid state X[k][i], (N, S+1, ...)."""
     n, s1 = states.shape[:2]
     per_interval = jax.vmap(fn, in_axes=(0, None, None, 0))
     return jax.vmap(per_interval, in_axes=(0, 0, 0, None))(states, v, jnp.arange(n), jnp.arange(s1))

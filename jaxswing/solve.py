@@ -82,8 +82,8 @@ def _problem(z, p, config):
 
 def _outputs(z, traj, p):
     objective, terminal, knot_rows = _knot_outputs(z, traj, p)
-    omega_rows = jnp.where(_path_points(*traj.state.shape[:2]), traj.state[..., 1], 1.0)
-    omega_rows = jnp.where(p.positive_work > 0.5, omega_rows, 1.0).reshape(-1)
+    _, path_active = _row_masks(p, *traj.state.shape[:2])
+    omega_rows = jnp.where(path_active, traj.state[..., 1], 1.0).reshape(-1)
     return objective, terminal, jnp.concatenate([knot_rows, omega_rows])
 
 
@@ -96,22 +96,23 @@ def _knot_outputs(z, traj, p):
         p.cost_weights @ surrogate_costs(u, t, traj, p.leg, p.task) + (1 - peak_weight) * t**2
     )
     target = jnp.stack([jnp.asarray(p.task.thetaT_rad, float), jnp.zeros(())])
-    rows = jnp.concatenate(
-        [
-            jnp.where(p.positive_work > 0.5, u, 1.0),
-            jnp.where(peak_weight > 0.5, jnp.concatenate([t - u, t + u]), 1.0),
-        ]
-    )
+    knot_active, _ = _row_masks(p, u.shape[0], traj.state.shape[1])
+    rows = jnp.where(knot_active, jnp.concatenate([u, t - u, t + u]), 1.0)
     return objective, traj.final_state - target, rows
 
 
-def _path_points(n_knots, points_per_interval):
-    """(N, S+1) grid points that carry ω ≥ 0: not t = 0, where ω = 0 is fixed, not an
-    interval's first point, which is the previous one's last, and not t = T, where ω = 0 is
-    the terminal constraint."""
+def _row_masks(p, n_knots, points_per_interval):
+    """Which rows a problem has: (3N,) for u ≥ 0 (positive work) and t ∓ u ≥ 0 (peak), and
+    (N, S+1) for ω ≥ 0 (positive work) at the grid points that carry it: not t = 0, where
+    ω = 0 is fixed, not an interval's first point, which is the previous one's last, and not
+    t = T, where ω = 0 is the terminal constraint."""
+    pw = p.positive_work > 0.5
+    peak = p.cost_weights[COSTS.index("peak")] > 0.5
+    knot = jnp.concatenate([jnp.full(n_knots, pw), jnp.full(2 * n_knots, peak)])
     k = jnp.arange(n_knots)[:, None]
     i = jnp.arange(points_per_interval)[None, :]
-    return (i > 0) & ~((k == n_knots - 1) & (i == points_per_interval - 1))
+    points = (i > 0) & ~((k == n_knots - 1) & (i == points_per_interval - 1))
+    return knot, points & pw
 
 
 def shooting_problem(config: DiscreteConfig = DiscreteConfig()) -> nlp.ShootingProblem:
@@ -131,8 +132,8 @@ def shooting_problem(config: DiscreteConfig = DiscreteConfig()) -> nlp.ShootingP
         return _knot_outputs(z, traj, p)  # the ω rows are path_constraints
 
     def path_constraints(x, v, k, i, p):
-        point = _path_points(config.n_knots, config.substeps + 1)[k, i]
-        return jnp.where(point & (p.positive_work > 0.5), x[1:2], 1.0)
+        _, path_active = _row_masks(p, config.n_knots, config.substeps + 1)
+        return jnp.where(path_active[k, i], x[1:2], 1.0)
 
     def knot_objective(z, p):
         peak_weight = p.cost_weights[COSTS.index("peak")]
@@ -201,12 +202,9 @@ def active_rows(p: PendulumProblem, config: DiscreteConfig = DiscreteConfig()):
     work, the peak epigraph rows for the peak cost. The others are absent to the solver, so a
     general problem needs no barrier iterations for rows that are not there (a constant row
     would be, and its multiplier would have to be driven to 0 through the whole barrier
-    schedule: 7-9 iterations instead of 3-5 for the general minimum-RMS problems)."""
-    n = config.n_knots
-    peak = p.cost_weights[COSTS.index("peak")] > 0.5
-    pw = p.positive_work > 0.5
-    path = _path_points(n, config.substeps + 1) & pw
-    return jnp.concatenate([jnp.full(n, pw), jnp.full(2 * n, peak), path.reshape(-1)])
+    schedule: 7-9 iterations instead of 2-3 for the general minimum-RMS problems)."""
+    knot, path = _row_masks(p, config.n_knots, config.substeps + 1)
+    return jnp.concatenate([knot, path.reshape(-1)])
 
 
 def stack_problems(problems):
