@@ -203,17 +203,17 @@ class ShootingProblem:
         _, states = jax.lax.scan(step, self.initial_state(params), (jnp.arange(v.shape[0]), v))
         return states
 
-    def path_rows(self, z, states, params):
-        """The path constraints' values at every grid state, (N·(S+1)·n_p,)."""
+    def problem_on(self, z, states, params):
+        """`(f, c, h)` of computed states: the outputs, the path rows after the outputs' h."""
+        f, c, h = self.outputs(z, states, params)
+        if self.path_constraints is None:
+            return f, c, h
         point = lambda x, vk, k, i: self.path_constraints(x, vk, k, i, params)
-        return _at_grid_points(point, states, self.interval_inputs(z, params)).reshape(-1)
+        rows = _at_grid_points(point, states, self.interval_inputs(z, params))
+        return f, c, jnp.concatenate([h, rows.reshape(-1)])
 
     def __call__(self, z, params):
-        states = self.rollout(z, params)
-        f, c, h = self.outputs(z, states, params)
-        if self.path_constraints is not None:
-            h = jnp.concatenate([h, self.path_rows(z, states, params)])
-        return f, c, h
+        return self.problem_on(z, self.rollout(z, params), params)
 
 
 def solve(
@@ -554,10 +554,8 @@ class _Shooting:
         return jnp.concatenate([f[None], c, h])
 
     def _values(self, z, states):
-        out = self._out(z, states)
-        if self.p.path_constraints is None:
-            return out
-        return jnp.concatenate([out, self.p.path_rows(z, states, self.params)])
+        f, c, h = self.p.problem_on(z, states, self.params)
+        return jnp.concatenate([f[None], c, h])
 
     def _objective(self, z, states):
         return self.p.outputs(z, states, self.params)[0]
