@@ -27,7 +27,8 @@ over reverse, each with n tangents through the whole trajectory rollout), or a
 [`ShootingProblem`][] that exposes the rollout's interval structure. For the latter the
 derivatives are the same numbers (to round-off) at a fraction of the cost: forward-mode
 Jacobians and λ-weighted Hessians of each knot interval with respect to its own (n_x + n_v)
-inputs, computed for all intervals at once, then chained (the discrete-time first- and
+inputs (along the n directions dξ_k/dz instead, where z has fewer entries: a few parameters
+acting on every interval), computed for all intervals at once, then chained (the discrete-time first- and
 second-order adjoint). On the pendulum (21 unknowns, 20 intervals × 20 RK4 steps) that is
 about 3 tangents over 20 steps instead of 21 tangents over 400 steps. Path constraints on the
 grid states (`ShootingProblem.path_constraints`) keep their Jacobian factored through the
@@ -687,10 +688,21 @@ class _Shooting:
             def interval_lagrangian(k, b, ak):
                 return jnp.sum(ak * self._interval(k, b, nx))
 
-        h_int = jax.vmap(lambda k, b, ak: jax.hessian(lambda b: interval_lagrangian(k, b, ak))(b))(
-            ks, xi, a_tilde
-        )
-        h_dyn = jnp.einsum("kbn,kbm->nm", sens, jnp.einsum("kbc,kcm->kbm", h_int, sens))
+        if n < xi.shape[1]:
+            # Fewer unknowns than interval inputs (a few parameters acting on every interval):
+            # the curvature along the n directions S_k only, n Hessian-vector products each.
+            def projected(k, b, ak, sk):
+                grad = jax.grad(lambda b: interval_lagrangian(k, b, ak))
+                hvp = jax.vmap(lambda t: jax.jvp(grad, (b,), (t,))[1], in_axes=1, out_axes=1)
+                return sk.T @ hvp(sk)
+
+            h_dyn = jnp.sum(jax.vmap(projected)(ks, xi, a_tilde, sens), axis=0)
+            h_dyn = 0.5 * (h_dyn + h_dyn.T)
+        else:
+            h_int = jax.vmap(
+                lambda k, b, ak: jax.hessian(lambda b: interval_lagrangian(k, b, ak))(b)
+            )(ks, xi, a_tilde)
+            h_dyn = jnp.einsum("kbn,kbm->nm", sens, jnp.einsum("kbc,kcm->kbm", h_int, sens))
         return h_out + h_dyn
 
 

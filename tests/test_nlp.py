@@ -55,6 +55,50 @@ def test_pendulum_shooting_derivatives_equal_the_black_box(interpolation, positi
         np.testing.assert_allclose(hb, hb.T, atol=1e-12 * np.max(np.abs(hb)))
 
 
+def _oscillator_problem():
+    """A nonlinear oscillator whose two parameters (stiffness, drive) act on every interval:
+    n = 2 unknowns, fewer than an interval's n_x + n_v = 4 inputs."""
+    n_knots, substeps, dt = 6, 5, 0.1
+
+    def interval(x, v, k, p):
+        def field(x):
+            return jnp.stack([x[1], -v[0] * jnp.sin(x[0]) - p * x[1] ** 3 + v[1] * jnp.cos(k)])
+
+        def step(x, _):
+            h = dt / substeps
+            k1 = field(x)
+            k2 = field(x + h / 2 * k1)
+            k3 = field(x + h / 2 * k2)
+            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + field(x + h * k3))
+            return x, x
+
+        _, xs = jax.lax.scan(step, x, None, substeps)
+        return jnp.concatenate([x[None], xs])
+
+    def outputs(z, states, p):
+        final = states[-1, -1]
+        f = jnp.sum(jnp.sin(states[..., 0]) ** 2) + z @ z
+        return f, final[:1] - 0.3, jnp.stack([final[1] + 2.0, z[0] - 0.1])
+
+    return nlp.ShootingProblem(
+        interval=interval,
+        initial_state=lambda p: jnp.array([0.5, 0.0]),
+        interval_inputs=lambda z, p: jnp.broadcast_to(z, (n_knots, 2)),
+        outputs=outputs,
+    )
+
+
+def test_few_global_parameters_take_the_projected_hessian():
+    shooting = _oscillator_problem()
+    z, p = jnp.array([1.3, -0.4]), 0.7
+    weights = jnp.array([1.0, -0.8, 0.6, 1.9])
+    (va, ja, ha), (vb, jb, hb) = _both(shooting, shooting, z, p, weights)
+    assert _relative(va, vb) < 1e-13
+    assert _relative(ja, jb) < 1e-12
+    assert _relative(ha, hb) < 1e-11
+    np.testing.assert_array_equal(hb, hb.T)
+
+
 def test_shooting_solve_equals_black_box_solve():
     config = DiscreteConfig(substeps=10)
     problems = stack_problems(
