@@ -42,7 +42,7 @@ from .leg import (
     swing_report,
 )
 from .params import N_KNOTS, _pytree
-from .simulate import rk4_interval, rollout, trajectory_on_grid
+from .simulate import rollout, trajectory_on_grid
 
 WEIGHTS = (0.9, 0.99, 0.995, 0.999, 0.9995, 0.9999)
 DEFAULT_W = 0.995
@@ -110,10 +110,6 @@ def shooting_problem(
     """`_problem` with its knot intervals exposed (`nlp.ShootingProblem`): the same function,
     with ∫τ_b² dt split interval by interval for the solver's structured Hessian."""
 
-    def interval(x, v, k, p):
-        dt = p.model.controller.swing_time_s / n_knots
-        return rk4_interval(assisted_vector_field, x, k * dt, dt, v[0], v[0], substeps, p.model)
-
     def outputs(z, states, p):
         return _outputs(z, trajectory_on_grid(states, z, p.model.controller.swing_time_s), p)
 
@@ -123,7 +119,9 @@ def shooting_problem(
         return p.w * jnp.sum(0.5 * h * (tau_b[1:] ** 2 + tau_b[:-1] ** 2)) / p.scale
 
     return nlp.ShootingProblem(
-        interval=interval,
+        vector_field=lambda t, x, v, s, p: assisted_vector_field(t, x, v[0], p.model),
+        interval_length=lambda p: p.model.controller.swing_time_s / n_knots,
+        substeps=substeps,
         initial_state=lambda p: initial_state(p.model),
         interval_inputs=lambda z, p: z[:, None],
         outputs=outputs,

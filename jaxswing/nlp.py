@@ -55,6 +55,8 @@ from collections.abc import Callable
 import jax
 import jax.numpy as jnp
 
+from .simulate import RK4_A, RK4_B, rk4_stages, rk4_steps
+
 
 @dataclasses.dataclass(frozen=True)
 class SolverOptions:
@@ -160,6 +162,13 @@ class ShootingProblem:
         X[k] = interval(x_k, v[k], k, params)   (shape (S+1, n_x), X[k][0] = x_k),
         x_{k+1} = X[k][-1],
 
+    where an interval is `substeps` classic RK4 steps (`simulate.rk4_steps`) of
+    dx/dt = vector_field(t, x, v[k], s, params) over [k·Δt, (k+1)·Δt], Δt =
+    `interval_length(params)` and s ∈ [0, 1] the fraction of the interval (for inputs
+    interpolated across it). The solver differentiates these steps stage by stage: the vector
+    field's Jacobian and Hessian-vector products at every RK4 stage point at once, chained by
+    small matrix products, so that its programs hold one copy of the field's derivatives.
+
     and the problem is `(f, c, h) = outputs(z, X, params)` with X of shape (N, S+1, n_x),
     exactly as a black-box problem returns them. Calling the instance, `problem(z, params)`,
     is that black box. Set `affine_constraints` when c and h are affine in (z, X) jointly
@@ -183,7 +192,9 @@ class ShootingProblem:
     path rows is much cheaper than the dense rows the same constraints would be in `outputs`.
     """
 
-    interval: Callable
+    vector_field: Callable
+    interval_length: Callable
+    substeps: int
     initial_state: Callable
     interval_inputs: Callable
     outputs: Callable
@@ -191,6 +202,12 @@ class ShootingProblem:
     knot_objective: Callable | None = None
     stage_objective: Callable | None = None
     path_constraints: Callable | None = None
+
+    def interval(self, x, v_k, k, params):
+        """The states (S+1, n_x) of interval k from x under inputs v_k."""
+        dt = self.interval_length(params)
+        field = lambda t, y, s: self.vector_field(t, y, v_k, s, params)
+        return rk4_steps(field, x, k * dt, dt, self.substeps)
 
     def rollout(self, z, params):
         """The states X (N, S+1, n_x) on every interval's grid."""
@@ -569,9 +586,6 @@ class _Shooting:
         states = self.p.rollout(z, self.params)
         return self._values(z, states), states
 
-    def _interval(self, k, xi, nx):
-        return self.p.interval(xi[:nx], xi[nx:], k, self.params)
-
     @staticmethod
     def _state_sensitivities(jac_int, sens):
         return jnp.einsum("kiab,kbn->nkia", jac_int, sens)  # (n, N, S+1, n_x)
@@ -583,10 +597,7 @@ class _Shooting:
         v = self.p.interval_inputs(z, self.params)
         nx = states.shape[-1]
         ks = jnp.arange(states.shape[0])
-        xi = jnp.concatenate([states[:, 0], v], axis=1)
-        jac_int = jax.vmap(lambda k, xi: jax.jacfwd(lambda a: self._interval(k, a, nx))(xi))(
-            ks, xi
-        )  # (N, S+1, n_x, n_x + n_v)
+        jac_int, nodes = self._interval_jacobians(states, v)  # (N, S+1, n_x, n_x + n_v)
 
         def chain(dx, inputs):
             jk, vzk = inputs
@@ -628,12 +639,62 @@ class _Shooting:
             path = (g, sens)
         # Not carrying the states' sensitivities through the solver's loop when the Hessian does
         # not need them saves n·N·(S+1)·n_x per problem.
-        stage_gx = gx if self.p.stage_objective is not None else None
-        cache = (states, xi, jac_int, sens, xz if self.curved_outputs else None, stage_gx)
+        cache = (states, v, jac_int, sens, xz if self.curved_outputs else None, nodes)
         return values, jac, path, cache
 
+    def _field_at(self, v_k, y, t, s):
+        """The vector field at a stage point."""
+        return self.p.vector_field(t, y, v_k, s, self.params)
+
+    def _field_jacobian(self, v_k, y, t, s):
+        """∂f/∂(y, v_k) at a stage point, (n_x, n_x + n_v)."""
+        jy, jv = jax.jacfwd(self._field_at, argnums=(1, 0))(v_k, y, t, s)
+        return jnp.concatenate([jy, jv], axis=1)
+
+    def _interval_jacobians(self, states, v):
+        """J_k[i] = ∂X[k][i]/∂ξ_k (N, S+1, n_x, n_x + n_v), stage by stage.
+
+        Every RK4 stage point (t, y, s) of every step is recomputed from the grid states at
+        once, the field's Jacobian F = ∂f/∂(y, v_k) taken there at once, and the
+        sensitivities chained through the steps by the RK4 recurrence (small products). The
+        stage points, their Jacobians and their sensitivities W = ∂(y, v_k)/∂ξ_k are what the
+        Hessian needs (`nodes`)."""
+        n_int, s1, nx = states.shape
+        nv = v.shape[1]
+        m = nx + nv
+        steps = s1 - 1
+        dt = self.p.interval_length(self.params)
+        h = dt / steps
+
+        def stage_points(x, v_k, k, i):
+            field = lambda t, y, s: self.p.vector_field(t, y, v_k, s, self.params)
+            return rk4_stages(field, x, k * dt, dt, steps, i, points=True)[1]
+
+        ks, iis = jnp.arange(n_int), jnp.arange(steps)
+        t, y, s = jax.vmap(jax.vmap(stage_points, (0, None, None, 0)), (0, 0, 0, None))(
+            states[:, :-1], v, ks, iis
+        )  # (N, S, 4), (N, S, 4, n_x), (N, S, 4)
+        jac_f = _at_nodes(self._field_jacobian, v, y, t, s)  # (N, S, 4, n_x, m)
+        inputs = jnp.broadcast_to(jnp.eye(nv, m, nx, dtype=states.dtype), (n_int, nv, m))
+
+        def chain(x_sens, jac_i):  # x_sens (N, n_x, m): ∂x_i/∂ξ; jac_i (N, 4, n_x, m)
+            def stage(j, y_sens):
+                return jnp.einsum("kab,kbc->kac", jac_i[:, j], jnp.concatenate([y_sens, inputs], 1))
+
+            y_sens, slopes = [x_sens], [stage(0, x_sens)]
+            for j in range(1, 4):
+                y_sens.append(x_sens + RK4_A[j] * h * slopes[-1])
+                slopes.append(stage(j, y_sens[-1]))
+            x_next = x_sens + h * sum(b * k for b, k in zip(RK4_B, slopes))
+            return x_next, (x_next, jnp.stack(y_sens, 1))
+
+        first = jnp.broadcast_to(jnp.eye(nx, m, dtype=states.dtype), (n_int, nx, m))
+        _, (x_sens, y_sens) = jax.lax.scan(chain, first, jac_f.swapaxes(0, 1))
+        jac_int = jnp.concatenate([first[:, None], x_sens.swapaxes(0, 1)], axis=1)
+        return jac_int, (t, y, s, jac_f, y_sens.swapaxes(0, 1))  # y_sens (N, S, 4, n_x, m)
+
     def hessian(self, z, weights, cache):
-        states, xi, jac_int, sens, xz, stage_gx = cache
+        states, v, jac_int, sens, xz, nodes = cache
         nx = states.shape[-1]
         ks = jnp.arange(states.shape[0])
         n = z.shape[0]
@@ -674,36 +735,81 @@ class _Shooting:
 
         _, a_tilde = jax.lax.scan(back, jnp.zeros(nx, z.dtype), (jac_int, a), reverse=True)
 
+        # Within each interval, backward through its steps: the adjoint μ of every stage slope.
+        t, y, s, jac_f, y_sens = nodes
+        h = self.p.interval_length(self.params) / self.p.substeps
+
+        def back_steps(lam, inputs):  # lam = λ_{i+1}, the adjoint of the step's end state
+            jac_i, a_i = inputs
+            fy = jac_i[..., :nx]
+            mu = [None, None, None, h * RK4_B[3] * lam]
+            for j in (2, 1, 0):
+                mu[j] = h * RK4_B[j] * lam + RK4_A[j + 1] * h * jnp.einsum(
+                    "kab,ka->kb", fy[:, j + 1], mu[j + 1]
+                )
+            lam_i = a_i + lam + sum(jnp.einsum("kab,ka->kb", fy[:, j], mu[j]) for j in range(4))
+            return lam_i, jnp.stack(mu, 1)
+
+        _, mu = jax.lax.scan(
+            back_steps,
+            a_tilde[:, -1],
+            (jac_f.swapaxes(0, 1), a_tilde[:, :-1].swapaxes(0, 1)),
+            reverse=True,
+        )
+        mu = mu.swapaxes(0, 1)  # (N, S, 4, n_x)
+
+        # The curvature is that of μ·f at every stage point along the point's sensitivities
+        # (second-order adjoint: RK4 is linear in its slopes), in the interval's n_x + n_v
+        # directions, or along S_k's n where z has fewer entries (a few parameters acting on
+        # every interval).
+        nv = v.shape[1]
+        project = n < nx + nv
+        inputs = jnp.eye(nv, nx + nv, nx, dtype=z.dtype)  # ∂v_k/∂ξ_k
+
+        def node_curvature(v_k, sens_k, y, t, s, mu, y_sens):
+            tangents = jnp.concatenate([y_sens, inputs])  # ∂(y, v_k)/∂ξ_k
+            if project:
+                tangents = tangents @ sens_k
+            grad = jax.grad(lambda w: mu @ self._field_at(w[nx:], w[:nx], t, s))
+            w = jnp.concatenate([y, v_k])
+            hv = jax.vmap(lambda d: jax.jvp(grad, (w,), (d,))[1], in_axes=1, out_axes=1)(tangents)
+            return tangents.T @ hv
+
+        nodes = _at_nodes(node_curvature, (v, sens), y, t, s, mu, y_sens)
+        curvature = jnp.sum(nodes, axis=(1, 2))
         if split:
             stage = lambda x, v, k: self.p.stage_objective(x, v, k, self.params)
-            # ã already carries the stage terms' first derivatives (they are part of a); take
-            # them out of the weights and put the stage terms in whole, for their curvature.
-            a_tilde = a_tilde - weights[0] * stage_gx
+            # ã carries the stage terms' first derivatives (they are part of a); their own
+            # curvature along the interval's state and input sensitivities adds to it.
+            tx, tv = jac_int, jnp.broadcast_to(inputs, (ks.shape[0], *inputs.shape))
+            if project:
+                tx = jnp.einsum("kiab,kbn->kian", tx, sens)
+                tv = jnp.einsum("kab,kbn->kan", tv, sens)
 
-            def interval_lagrangian(k, b, ak):
-                x = self._interval(k, b, nx)
-                return jnp.sum(ak * x) + weights[0] * stage(x, b[nx:], k)
+            def stage_curvature(x, v_k, k, tx, tv):
+                grad = jax.grad(lambda x, v_k: stage(x, v_k, k), argnums=(0, 1))
+                hx, hv = jax.vmap(
+                    lambda dx, dv: jax.jvp(grad, (x, v_k), (dx, dv))[1],
+                    in_axes=(2, 1),
+                    out_axes=(2, 1),
+                )(tx, tv)
+                return jnp.einsum("iac,iad->cd", tx, hx) + tv.T @ hv
+
+            curvature = curvature + weights[0] * jax.vmap(stage_curvature)(states, v, ks, tx, tv)
+        if project:
+            h_dyn = jnp.sum(curvature, axis=0)
         else:
+            h_dyn = jnp.einsum("kbn,kbc,kcm->nm", sens, curvature, sens)
+        return h_out + 0.5 * (h_dyn + h_dyn.T)
 
-            def interval_lagrangian(k, b, ak):
-                return jnp.sum(ak * self._interval(k, b, nx))
 
-        if n < xi.shape[1]:
-            # Fewer unknowns than interval inputs (a few parameters acting on every interval):
-            # the curvature along the n directions S_k only, n Hessian-vector products each.
-            def projected(k, b, ak, sk):
-                grad = jax.grad(lambda b: interval_lagrangian(k, b, ak))
-                hvp = jax.vmap(lambda t: jax.jvp(grad, (b,), (t,))[1], in_axes=1, out_axes=1)
-                return sk.T @ hvp(sk)
-
-            h_dyn = jnp.sum(jax.vmap(projected)(ks, xi, a_tilde, sens), axis=0)
-            h_dyn = 0.5 * (h_dyn + h_dyn.T)
-        else:
-            h_int = jax.vmap(
-                lambda k, b, ak: jax.hessian(lambda b: interval_lagrangian(k, b, ak))(b)
-            )(ks, xi, a_tilde)
-            h_dyn = jnp.einsum("kbn,kbm->nm", sens, jnp.einsum("kbc,kcm->kbm", h_int, sens))
-        return h_out + h_dyn
+def _at_nodes(fn, per_interval, *nodes):
+    """`fn(*per_interval_k, *node)` at every RK4 stage point (N, S, 4, ...) of the intervals;
+    `per_interval` is an array or a tuple of arrays with a leading axis N."""
+    per_interval = per_interval if isinstance(per_interval, tuple) else (per_interval,)
+    axes = (None,) * len(per_interval) + (0,) * len(nodes)
+    per_step = jax.vmap(jax.vmap(fn, in_axes=axes), in_axes=axes)
+    return jax.vmap(per_step)(*per_interval, *nodes)
 
 
 def _at_grid_points(fn, states, v):

@@ -46,7 +46,7 @@ from .leg import (
     leg_vector_field,
 )
 from .params import N_KNOTS, _pytree
-from .simulate import rk4_interval, rollout, trajectory_on_grid
+from .simulate import rollout, trajectory_on_grid
 
 N_PAD = max(n_free(f) for f in FAMILIES)
 BOUNDS = FamilyBounds()
@@ -174,11 +174,9 @@ def shooting_problem(substeps: int = DEFAULT_SUBSTEPS) -> nlp.ShootingProblem:
     """`_problem` with its knot intervals exposed (`nlp.ShootingProblem`; every interval
     takes the whole parameter vector as its input), the cost split interval by interval."""
 
-    def interval(x, v, k, p):
-        dt = p.model.controller.swing_time_s / N_KNOTS
-        field = functools.partial(_field, smoothing_deg=SMOOTHING_DEG)
+    def vector_field(t, x, v, s, p):
         args = (p.model, p.family_onehot, _params(v))
-        return rk4_interval(field, x, k * dt, dt, 0.0, 0.0, substeps, args)
+        return _field(t, x, 0.0, args, smoothing_deg=SMOOTHING_DEG)
 
     def outputs(z, states, p):
         traj = trajectory_on_grid(states, jnp.zeros(N_KNOTS), p.model.controller.swing_time_s)
@@ -198,7 +196,9 @@ def shooting_problem(substeps: int = DEFAULT_SUBSTEPS) -> nlp.ShootingProblem:
         return (p.w * integral(tau_b**2) + (1 - p.w) * integral(tau**2) / dt**2) / p.scale
 
     return nlp.ShootingProblem(
-        interval=interval,
+        vector_field=vector_field,
+        interval_length=lambda p: p.model.controller.swing_time_s / N_KNOTS,
+        substeps=substeps,
         initial_state=lambda p: initial_state(p.model),
         interval_inputs=lambda z, p: jnp.broadcast_to(z, (N_KNOTS, z.shape[0])),
         outputs=outputs,

@@ -117,24 +117,58 @@ def rollout(
 def rk4_interval(vector_field, state, t0, dt, u0, u1, substeps, args):
     """The states (substeps + 1, n_state) of one knot interval [t0, t0 + dt] by classic RK4,
     the torque going linearly from u0 to u1 across it (u0 = u1: zero-order hold)."""
-    h = dt / substeps
 
-    def torque_at(s):  # s: fraction of the interval
-        return u0 + (u1 - u0) * s
+    def field(t, x, s):  # s: fraction of the interval
+        return vector_field(t, x, u0 + (u1 - u0) * s, args)
+
+    return rk4_steps(field, state, t0, dt, substeps)
+
+
+def rk4_steps(field, state, t0, dt, substeps):
+    """`substeps` classic RK4 steps over [t0, t0 + dt] of dx/dt = field(t, x, s), s ∈ [0, 1]
+    the fraction of the interval: the states (substeps + 1, n_state). The stage points are
+    those of [`rk4_stages`][]."""
 
     def step(x, i):
-        t = t0 + i * h
-        s = i / substeps
-        ds = 1.0 / substeps
-        k1 = vector_field(t, x, torque_at(s), args)
-        k2 = vector_field(t + h / 2, x + h / 2 * k1, torque_at(s + ds / 2), args)
-        k3 = vector_field(t + h / 2, x + h / 2 * k2, torque_at(s + ds / 2), args)
-        k4 = vector_field(t + h, x + h * k3, torque_at(s + ds), args)
-        x_next = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        stages = rk4_stages(field, x, t0, dt, substeps, i)
+        x_next = x + (dt / substeps) / 6 * (stages[0] + 2 * stages[1] + 2 * stages[2] + stages[3])
         return x_next, x_next
 
     _, xs = jax.lax.scan(step, state, jnp.arange(substeps))
     return jnp.concatenate([state[None], xs], axis=0)
+
+
+# Classic RK4: stage j is evaluated at x + RK4_A[j]·h·k_{j-1}, time t + RK4_A[j]·h; the step
+# is x + h·Σ RK4_B[j]·k_j. (`nlp` differentiates the steps stage by stage with these.)
+RK4_A = (0.0, 0.5, 0.5, 1.0)
+RK4_B = (1 / 6, 2 / 6, 2 / 6, 1 / 6)
+
+
+def rk4_stages(field, x, t0, dt, substeps, i, points=False):
+    """The four stage derivatives k_1..k_4 (4, n_state) of RK4 step i of an interval; with
+    `points`, also the stage points (t, y, s) they were evaluated at."""
+    h = dt / substeps
+    t = t0 + i * h
+    s = i / substeps
+    ds = 1.0 / substeps
+    ys = [x, None, None, None]
+    ts = (t, t + h / 2, t + h / 2, t + h)
+    ss = (s, s + ds / 2, s + ds / 2, s + ds)
+    k1 = field(ts[0], x, ss[0])
+    ys[1] = x + h / 2 * k1
+    k2 = field(ts[1], ys[1], ss[1])
+    ys[2] = x + h / 2 * k2
+    k3 = field(ts[2], ys[2], ss[2])
+    ys[3] = x + h * k3
+    k4 = field(ts[3], ys[3], ss[3])
+    ks = jnp.stack([k1, k2, k3, k4])
+    if points:
+        return ks, (
+            jnp.stack(jnp.broadcast_arrays(*ts)),
+            jnp.stack(ys),
+            jnp.stack(jnp.broadcast_arrays(*ss)),
+        )
+    return ks
 
 
 def interval_torques(torque_knots, interpolation: str = "zoh"):

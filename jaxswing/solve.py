@@ -24,7 +24,7 @@ from . import nlp, sharding
 from .costs import COSTS, exact_costs, knot_costs, stage_costs, surrogate_costs
 from .params import N_KNOTS, LegParams, SwingTask, swing_task
 from .pendulum import pendulum_vector_field
-from .simulate import interval_torques, rk4_interval, rollout, trajectory_on_grid
+from .simulate import interval_torques, rollout, trajectory_on_grid
 
 
 @dataclasses.dataclass(frozen=True)
@@ -119,10 +119,8 @@ def shooting_problem(config: DiscreteConfig = DiscreteConfig()) -> nlp.ShootingP
     """`_problem` with its knot-interval structure exposed, for the solver's structured
     derivatives (`nlp.ShootingProblem`): the same function, far cheaper Hessians."""
 
-    def interval(x, v, k, p):
-        field = functools.partial(_field, linearised=config.linearised)
-        dt = p.task.swing_time_s / config.n_knots
-        return rk4_interval(field, x, k * dt, dt, v[0], v[-1], config.substeps, p.leg)
+    def vector_field(t, x, v, s, p):
+        return _field(t, x, v[0] + (v[-1] - v[0]) * s, p.leg, config.linearised)
 
     def initial_state(p):
         return jnp.stack([jnp.asarray(p.task.theta0_rad, float), jnp.zeros(())])
@@ -147,7 +145,9 @@ def shooting_problem(config: DiscreteConfig = DiscreteConfig()) -> nlp.ShootingP
         return p.cost_weights @ stage_costs(torque, states[:, 1], h, p.leg, p.task)
 
     return nlp.ShootingProblem(
-        interval=interval,
+        vector_field=vector_field,
+        interval_length=lambda p: p.task.swing_time_s / config.n_knots,
+        substeps=config.substeps,
         initial_state=initial_state,
         interval_inputs=lambda z, p: interval_torques(z[:-1], config.interpolation),
         outputs=outputs,

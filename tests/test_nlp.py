@@ -58,22 +58,9 @@ def test_pendulum_shooting_derivatives_equal_the_black_box(interpolation, positi
 def _oscillator_problem():
     """A nonlinear oscillator whose two parameters (stiffness, drive) act on every interval:
     n = 2 unknowns, fewer than an interval's n_x + n_v = 4 inputs."""
-    n_knots, substeps, dt = 6, 5, 0.1
 
-    def interval(x, v, k, p):
-        def field(x):
-            return jnp.stack([x[1], -v[0] * jnp.sin(x[0]) - p * x[1] ** 3 + v[1] * jnp.cos(k)])
-
-        def step(x, _):
-            h = dt / substeps
-            k1 = field(x)
-            k2 = field(x + h / 2 * k1)
-            k3 = field(x + h / 2 * k2)
-            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + field(x + h * k3))
-            return x, x
-
-        _, xs = jax.lax.scan(step, x, None, substeps)
-        return jnp.concatenate([x[None], xs])
+    def vector_field(t, x, v, s, p):
+        return jnp.stack([x[1], -v[0] * jnp.sin(x[0]) - p * x[1] ** 3 + v[1] * jnp.cos(t + s)])
 
     def outputs(z, states, p):
         final = states[-1, -1]
@@ -81,9 +68,11 @@ def _oscillator_problem():
         return f, final[:1] - 0.3, jnp.stack([final[1] + 2.0, z[0] - 0.1])
 
     return nlp.ShootingProblem(
-        interval=interval,
+        vector_field=vector_field,
+        interval_length=lambda p: 0.1,
+        substeps=5,
         initial_state=lambda p: jnp.array([0.5, 0.0]),
-        interval_inputs=lambda z, p: jnp.broadcast_to(z, (n_knots, 2)),
+        interval_inputs=lambda z, p: jnp.broadcast_to(z, (6, 2)),
         outputs=outputs,
     )
 
