@@ -54,6 +54,8 @@ def assisted_vector_field(t, state, motor_torque_nm, model: MuscleLeg):
     return leg_vector_field(t, state, motor_torque_nm * forward_gate(state[OMEGA]), model)
 
 
+# Jitted: called eagerly (figures, fits), an un-jitted scan compiles anew at every call.
+@functools.partial(jax.jit, static_argnames="substeps")
 def assisted_swing(model: MuscleLeg, motor_torque_knots, substeps: int = DEFAULT_SUBSTEPS):
     """One swing from rest at θ0 under ZOH knot motor torques (gated by the forward gate)."""
     T = model.controller.swing_time_s
@@ -62,6 +64,7 @@ def assisted_swing(model: MuscleLeg, motor_torque_knots, substeps: int = DEFAULT
     )
 
 
+@functools.partial(jax.jit, static_argnames="substeps")
 def eq3_terms(model: MuscleLeg, motor_torque_knots, substeps: int = DEFAULT_SUBSTEPS):
     """(∫τ_b² dt [N²m²s], τ_mᵀτ_m/Δt [N²m²/s]) of one assisted swing."""
     traj = assisted_swing(model, motor_torque_knots, substeps)

@@ -87,10 +87,12 @@ def run(freqs, out, smoke, progress, summary=None):
         here = [c for c in cases if c[2] == i]
         fams = ["rms"] + [c[0] for c in here]
         vecs = [np.zeros(4)] + [reopt[c]["params_vec"] for c in here]
-        rms = population_rms_bio_torque(subjects, fams, vecs)
-        nominal = population_rms_bio_torque(
-            jax.tree_util.tree_map(lambda x: jnp.asarray(x)[None], models[i]), fams, vecs
-        )[0]
+        # The nominal subject rides along as row 0: one compiled program for both.
+        everyone = jax.tree_util.tree_map(
+            lambda x, xs: jnp.concatenate([jnp.asarray(x, float)[None], xs]), models[i], subjects
+        )
+        rms_all = population_rms_bio_torque(everyone, fams, vecs)
+        nominal, rms = rms_all[0], rms_all[1:]
         for j, (fam, pw, _) in enumerate(here, start=1):
             r = reopt[(fam, pw, i)]
             stats = paired_significance(rms[:, j], rms[:, 0])

@@ -62,6 +62,7 @@ def pendulum_problem(cost="rms", positive_work=False, freq_factor=1.0, leg=None,
     return PendulumProblem(leg, task, weights, jnp.asarray(float(positive_work)))
 
 
+@functools.partial(jax.jit, static_argnames="config")  # one compile for every eager call
 def trajectory_of(u, problem: PendulumProblem, config: DiscreteConfig = DiscreteConfig()):
     """The swing produced by knot torques `u` from rest at θ0."""
     field = functools.partial(_field, linearised=config.linearised)
