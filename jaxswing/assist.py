@@ -39,6 +39,7 @@ from .leg import (
     bio_torque_of,
     initial_state,
     leg_vector_field,
+    muscle_leg,
     swing_report,
 )
 from .params import N_KNOTS, _pytree
@@ -152,6 +153,14 @@ def batch_solver(
         return nlp.solve(problem, z0, p, options)
 
     return jax.jit(jax.vmap(one))
+
+
+def precompile(substeps: int = DEFAULT_SUBSTEPS, options=nlp.SolverOptions()):
+    """Start compiling `solve_eq3`'s solver in the background (`sharding.precompile`)."""
+    example = Eq3Problem(model=stack([muscle_leg()]), w=0.9, positive_work=0.0, scale=1.0)
+    example = jax.tree.map(lambda x: jnp.atleast_1d(jnp.asarray(x, float)), example)
+    solver = batch_solver(substeps, N_KNOTS, options)
+    return sharding.precompile(solver, example, CHUNK_SIZE)
 
 
 @functools.cache

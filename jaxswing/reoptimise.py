@@ -44,6 +44,7 @@ from .leg import (
     bio_torque_of,
     initial_state,
     leg_vector_field,
+    muscle_leg,
 )
 from .params import N_KNOTS, _pytree
 from .simulate import rollout, trajectory_on_grid
@@ -222,6 +223,23 @@ CHUNK_SIZE = 4
 def batch_solver(substeps: int = DEFAULT_SUBSTEPS, options=REOPT_OPTIONS):
     problem = shooting_problem(substeps)
     return jax.jit(jax.vmap(lambda p: nlp.solve(problem, p.z0, p, options)))
+
+
+def precompile(substeps: int = DEFAULT_SUBSTEPS):
+    """Start compiling `reoptimise`'s solver in the background (`sharding.precompile`)."""
+    from .assist import stack
+
+    example = FamilyProblem(
+        model=stack([muscle_leg()]),
+        family_onehot=jnp.asarray(onehot("rms"))[None],
+        w=jnp.ones(1),
+        positive_work=jnp.zeros(1),
+        scale=jnp.ones(1),
+        z0=jnp.zeros((1, N_PAD)),
+    )
+    return sharding.precompile(
+        batch_solver(substeps), example, CHUNK_SIZE
+    )  # as `reoptimise` calls it
 
 
 def padded_start(family, params_vec):

@@ -178,12 +178,60 @@ def map_in_chunks(fn: Callable, tree, chunk_size: int, mesh: Mesh | None = None)
     mesh = batch_mesh() if mesh is None else mesh
     blocks, n = chunk_blocks(tree, chunk_size, mesh)
     call = fn if mesh.size == 1 else sharded_function(fn, 1, mesh)
+    call = _precompiled(call, blocks[0])
     outs = [call(b) for b in blocks]
     if mesh.size > 1 and jax.process_count() > 1:
         from jax.experimental import multihost_utils
 
         outs = [multihost_utils.process_allgather(o, tiled=True) for o in outs]
     return join_blocks(outs, n)
+
+
+def precompile(fn: Callable, example, chunk_size: int, mesh: Mesh | None = None):
+    """Compile [`map_in_chunks`][]`(fn, ·, chunk_size)`'s program in a background thread.
+
+    XLA compiles one program on one core and releases Python's lock meanwhile, so a sweep
+    that starts its later stages' big solver programs here compiles them while its earlier
+    stages run. `example` is any batch of the same structure and dtypes (values do not
+    matter; its blocks have the real ones' shapes). A later `map_in_chunks(fn, ...)` with
+    blocks of that signature waits for the program and runs it; if compilation failed, it
+    compiles again itself (and reports the error there).
+
+    **Returns:** the `concurrent.futures.Future` of the compiled program.
+    """
+    mesh = batch_mesh() if mesh is None else mesh
+    blocks, _ = chunk_blocks(example, chunk_size, mesh)
+    call = fn if mesh.size == 1 else sharded_function(fn, 1, mesh)
+    key = (call, _signature(blocks[0]))
+    if key not in _PRECOMPILED:
+        _PRECOMPILED[key] = _background().submit(lambda: call.lower(blocks[0]).compile())
+    return _PRECOMPILED[key]
+
+
+_PRECOMPILED: dict = {}
+
+
+@functools.cache
+def _background():
+    import concurrent.futures
+
+    return concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="precompile")
+
+
+def _signature(block):
+    leaves, tree = jax.tree.flatten(block)
+    return tree, tuple((x.shape, str(x.dtype)) for x in leaves)
+
+
+def _precompiled(call, block):
+    """The program `precompile` made for `call` on blocks like `block`, else `call`."""
+    future = _PRECOMPILED.get((call, _signature(block)))
+    if future is None:
+        return call
+    try:
+        return future.result()
+    except Exception:  # noqa: BLE001 (the plain call below compiles again and raises it)
+        return call
 
 
 def sharded_function(fn: Callable, n_args: int = 1, mesh: Mesh | None = None):

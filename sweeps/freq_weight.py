@@ -103,6 +103,17 @@ def main(argv=None):
     import jaxswing  # noqa: F401  (enables float64)
     from jaxswing import stages
 
+    # The muscle and profile stages' big solver programs compile on the second core while the
+    # stages before them run (jaxswing.sharding.precompile).
+    if "muscle" in args.stages or "profiles" in args.stages:
+        from jaxswing import assist
+
+        assist.precompile()
+    if "profiles" in args.stages:
+        from jaxswing import reoptimise
+
+        reoptimise.precompile()
+
     summary_path = out / "summary.json"
     summary = {}
     if summary_path.exists():

@@ -48,6 +48,10 @@ SCRIPT = textwrap.dedent(
     out["chunked_iterations_equal"] = bool(
         np.array_equal(plain.iterations, chunked.iterations)
     )
+    # The same blocks through a program compiled in the background (sharding.precompile).
+    sharding.precompile(solver, batch, 2).result()
+    early = jax.device_get(sharding.map_in_chunks(solver, batch, 2))
+    out["precompiled_z"] = float(np.max(np.abs(np.asarray(chunked.z) - np.asarray(early.z))))
     print(json.dumps(out))
     """
 )
@@ -71,6 +75,7 @@ def test_sharded_pendulum_batch_equals_unsharded_on_two_cpu_devices():
     for name in ("z", "objective", "eq_multipliers", "ineq_multipliers", "max_violation"):
         assert out[name] <= 1e-12, (name, out[name])
     assert out["chunked_z"] <= 1e-12 and out["chunked_iterations_equal"]
+    assert out["precompiled_z"] == 0.0
 
 
 def test_one_device_is_the_plain_call():
@@ -117,3 +122,15 @@ def test_map_in_chunks_calls_one_shape_and_equals_the_whole_call():
     whole = fn(tree)
     np.testing.assert_array_equal(out["y"], whole["y"])
     assert out["empty"].shape == (11, 0)
+
+
+def test_precompiled_program_is_the_one_map_in_chunks_runs():
+    fn = jax.jit(jax.vmap(lambda x: jnp.sin(x) * 2.0))
+    batch = jnp.arange(5.0)
+    compiled = sharding.precompile(fn, jnp.zeros(3), 2).result()  # values do not matter
+    blocks, _ = sharding.chunk_blocks(batch, 2)
+    assert sharding._precompiled(fn, blocks[0]) is compiled
+    np.testing.assert_array_equal(sharding.map_in_chunks(fn, batch, 2), fn(batch))
+    # Blocks of another signature take the plain call.
+    other, _ = sharding.chunk_blocks(jnp.arange(5), 2)
+    assert sharding._precompiled(fn, other[0]) is fn
