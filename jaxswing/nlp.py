@@ -25,12 +25,13 @@ that hits `max_iterations` first is reported with `converged=False`.
 derivatives by `jax.jacfwd`, the Hessian of the Lagrangian by `jax.hessian`, i.e. forward
 over reverse, each with n tangents through the whole trajectory rollout), or a
 [`ShootingProblem`][] that exposes the rollout's interval structure. For the latter the
-derivatives are the same numbers (to round-off) at a fraction of the cost: forward-mode
-Jacobians and λ-weighted Hessians of each knot interval with respect to its own (n_x + n_v)
-inputs (along the n directions dξ_k/dz instead, where z has fewer entries: a few parameters
-acting on every interval), computed for all intervals at once, then chained (the discrete-time first- and
-second-order adjoint). On the pendulum (21 unknowns, 20 intervals × 20 RK4 steps) that is
-about 3 tangents over 20 steps instead of 21 tangents over 400 steps. Path constraints on the
+derivatives are the same numbers (to round-off) at a fraction of the cost: the vector
+field's Jacobian and λ-weighted curvature at every RK4 stage point at once, with respect to
+the interval's own (n_x + n_v) inputs (along the n directions dξ_k/dz instead, where z has
+fewer entries: a few parameters acting on every interval), chained through the RK4 steps and
+the intervals by small products (the discrete-time first- and second-order adjoint). A
+program then holds one copy of the field's derivatives, not copies inside a differentiated
+loop of steps: the muscle solvers compile about 2× faster. Path constraints on the
 grid states (`ShootingProblem.path_constraints`) keep their Jacobian factored through the
 intervals (`_Rows`), and rows a problem does not have are marked absent (`ineq_active`)
 instead of costing barrier iterations.
@@ -554,8 +555,9 @@ class _Shooting:
 
     where the first term is the curvature of the outputs (no rollout inside; only the
     objective's when the constraints are affine in (z, X)) and the second that of the
-    dynamics, by one forward-over-reverse pass per interval with n_x + n_v tangents, all
-    intervals at once. The objective's gradient is one reverse pass through the outputs;
+    dynamics: RK4 is linear in its slopes, so ∇²_ξ(ã_k · Ψ_k) is the sum over its stage points
+    of Wᵀ ∇²(μ · f) W, with μ the adjoint of the stage's slope and W = ∂(y, v_k)/∂ξ_k the
+    point's sensitivity (`_interval_jacobians`), all stage points at once. The objective's gradient is one reverse pass through the outputs;
     the constraints' Jacobian is forward mode through the outputs along V.
     """
 
