@@ -242,9 +242,20 @@ def precompile(substeps: int = DEFAULT_SUBSTEPS):
     )  # as `reoptimise` calls it
 
 
-def padded_start(family, params_vec):
-    """Start point (padded to `N_PAD`): the free parameters of a fitted vector."""
-    z = np.asarray(params_vec, dtype=float)[: n_free(family)]
+# Torques start at least this far inside their bounds (IPOPT's bound_push). A start on a bound
+# (a positive-work fit's torques clipped at 0) is degenerate for the barrier: which local optimum
+# the solve then reaches turns on round-off (RMS-PW at 0.8 NF: eq. 3 cost 0.951 or, pushed,
+# 0.887, from either of two fits 2e-9 apart).
+BOUND_PUSH_NM = 0.01
+
+
+def padded_start(family, params_vec, positive_work=False):
+    """Start point (padded to `N_PAD`): the free parameters of a fitted vector, the torques
+    pushed `BOUND_PUSH_NM` inside their bounds."""
+    z = np.asarray(params_vec, dtype=float)[: n_free(family)].copy()
+    n_t, m = len(TORQUE_NAMES[family]), BOUNDS.max_torque_nm
+    lower = 0.0 if positive_work else -m
+    z[:n_t] = np.clip(z[:n_t], lower + BOUND_PUSH_NM, m - BOUND_PUSH_NM)
     return np.concatenate([z, np.zeros(N_PAD - z.shape[0])])
 
 
@@ -275,7 +286,11 @@ def reoptimise(models, families, start_params, positive_work, w, scales, substep
         w=jnp.full(len(models), float(w)),
         positive_work=jnp.asarray(positive_work, float),
         scale=jnp.asarray(scales, float),
-        z0=jnp.asarray(np.stack([padded_start(f, p) for f, p in zip(families, start_params)])),
+        z0=jnp.asarray(
+            np.stack(
+                [padded_start(f, p, pw) for f, p, pw in zip(families, start_params, positive_work)]
+            )
+        ),
     )
     res = jax.device_get(sharding.map_in_chunks(batch_solver(substeps), problems, CHUNK_SIZE))
     out = []

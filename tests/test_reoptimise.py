@@ -84,3 +84,31 @@ def test_reoptimisation_converges_within_bounds_and_improves_the_start(model):
         assert r["eq3_cost"] <= float(start_cost)
         # The exact profile's cost is close to the rounded one the solver minimised.
         assert abs(r["eq3_cost"] / r["eq3_cost_smoothed"] - 1) < 5e-3
+
+
+def test_start_torques_are_pushed_inside_their_bounds():
+    vec = params_from_dict("rms", {"P1": 0.0, "P2": 1e-9, "P3": 25.0, "L": -4.0})
+    pw = ro.padded_start("rms", vec, positive_work=True)
+    general = ro.padded_start("rms", -vec, positive_work=False)
+    push = ro.BOUND_PUSH_NM
+    np.testing.assert_allclose(pw[:4], [push, push, 25.0 - push, -4.0])
+    np.testing.assert_allclose(general[:4], [0.0, -1e-9, -25.0 + push, 4.0])
+    assert np.all(pw[4:] == 0) and pw.shape == (ro.N_PAD,)
+
+
+def test_a_fit_on_the_positive_work_bound_reaches_the_better_optimum():
+    """The RMS-PW fit at 0.8 NF has P1 = P2 = 0 on their bound. Started there, the barrier's
+    first steps are degenerate and round-off decided between two KKT points (eq. 3 cost 0.951
+    and 0.887); pushed inside the bounds, fits 1e-9 apart both reach the better one."""
+    models, _ = calibrate([0.8])
+    model = jax.tree.map(lambda x: x[0], models)
+    fit = {"P1": 0.0, "P2": 0.0, "P3": 12.412204310229754, "L": -0.546223533547959}
+    starts = [
+        params_from_dict("rms", fit),
+        params_from_dict("rms", {**fit, "P1": 3e-9, "P2": 4e-9, "L": -0.546223528}),
+    ]
+    scale = float(eq3_terms(model, jnp.zeros(20), SUBSTEPS)[0])
+    out = ro.reoptimise([model] * 2, ["rms"] * 2, starts, [True, True], DEFAULT_W, [scale] * 2)
+    assert all(r["converged"] for r in out)
+    assert abs(out[0]["eq3_cost"] / out[1]["eq3_cost"] - 1) < 1e-9
+    assert out[0]["eq3_cost"] < 0.9, out[0]["eq3_cost"]
