@@ -162,7 +162,10 @@ def enable_compilation_cache():
     folder = os.environ.get("JAXSWING_CACHE_DIR", str(Path.home() / ".cache" / "jaxswing" / "xla"))
     if folder:
         jax.config.update("jax_compilation_cache_dir", folder)
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+        # Also the programs of 0.1-1 s (fits, swings, reports: about 5 s a run). Caching every
+        # program, tiny ones included, saved 7 s more of a cached smoke run but cost about as
+        # much in writes on the first run.
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.1)
 
 
 def _write_json(path, obj):
