@@ -555,10 +555,11 @@ class _Shooting:
 
     where the first term is the curvature of the outputs (no rollout inside; only the
     objective's when the constraints are affine in (z, X)) and the second that of the
-    dynamics: RK4 is linear in its slopes, so ∇²_ξ(ã_k · Ψ_k) is the sum over its stage points
-    of Wᵀ ∇²(μ · f) W, with μ the adjoint of the stage's slope and W = ∂(y, v_k)/∂ξ_k the
-    point's sensitivity (`_interval_jacobians`), all stage points at once. The objective's gradient is one reverse pass through the outputs;
-    the constraints' Jacobian is forward mode through the outputs along V.
+    dynamics: RK4 is linear in its slopes, so ∇²_ξ(ã_k · Ψ_k) is the sum over its stage
+    points of Wᵀ ∇²(μ · f) W, with μ the adjoint of the stage's slope and W = ∂(y, v_k)/∂ξ_k
+    the point's sensitivity (`_interval_jacobians`), all stage points at once. The
+    objective's gradient is one reverse pass through the outputs; the constraints' Jacobian
+    is forward mode through the outputs along V.
     """
 
     def __init__(self, problem: ShootingProblem, params, z0):
@@ -659,8 +660,8 @@ class _Shooting:
         Every RK4 stage point (t, y, s) of every step is recomputed from the grid states at
         once, the field's Jacobian F = ∂f/∂(y, v_k) taken there at once, and the
         sensitivities chained through the steps by the RK4 recurrence (small products). The
-        stage points, their Jacobians and their sensitivities W = ∂(y, v_k)/∂ξ_k are what the
-        Hessian needs (`nodes`)."""
+        stage points, the field's Jacobians there and the points' sensitivities ∂y/∂ξ_k are
+        what the Hessian needs (`nodes`)."""
         n_int, s1, nx = states.shape
         nv = v.shape[1]
         m = nx + nv
@@ -777,8 +778,8 @@ class _Shooting:
             hv = jax.vmap(lambda d: jax.jvp(grad, (w,), (d,))[1], in_axes=1, out_axes=1)(tangents)
             return tangents.T @ hv
 
-        nodes = _at_nodes(node_curvature, (v, sens), y, t, s, mu, y_sens)
-        curvature = jnp.sum(nodes, axis=(1, 2))
+        per_node = _at_nodes(node_curvature, (v, sens), y, t, s, mu, y_sens)
+        curvature = jnp.sum(per_node, axis=(1, 2))
         if split:
             stage = lambda x, v, k: self.p.stage_objective(x, v, k, self.params)
             # ã carries the stage terms' first derivatives (they are part of a); their own
