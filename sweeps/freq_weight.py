@@ -105,7 +105,7 @@ def main(argv=None):
 
     # The muscle and profile stages' big solver programs compile on the second core while the
     # stages before them run (jaxswing.sharding.precompile).
-    if "muscle" in args.stages or "profiles" in args.stages:
+    if "muscle" in args.stages:
         from jaxswing import assist
 
         assist.precompile()
