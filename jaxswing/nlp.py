@@ -31,7 +31,7 @@ the interval's own (n_x + n_v) inputs (along the n directions dξ_k/dz instead, 
 fewer entries: a few parameters acting on every interval), chained through the RK4 steps and
 the intervals by small products (the discrete-time first- and second-order adjoint). A
 program then holds one copy of the field's derivatives, not copies inside a differentiated
-loop of steps: the muscle solvers compile about 2× faster. Path constraints on the
+loop of steps: the muscle solvers compile 1.5–1.6× faster. Path constraints on the
 grid states (`ShootingProblem.path_constraints`) keep their Jacobian factored through the
 intervals (`_Rows`), and rows a problem does not have are marked absent (`ineq_active`)
 instead of costing barrier iterations.
@@ -163,15 +163,13 @@ class ShootingProblem:
         X[k] = interval(x_k, v[k], k, params)   (shape (S+1, n_x), X[k][0] = x_k),
         x_{k+1} = X[k][-1],
 
-    where an interval is `substeps` classic RK4 steps (`simulate.rk4_steps`) of
-    dx/dt = vector_field(t, x, v[k], s, params) over [k·Δt, (k+1)·Δt], Δt =
+    an interval being `substeps` classic RK4 steps (`simulate.rk4_steps`) of
+    dx/dt = vector_field(t, x, v[k], s, params) over [k·Δt, (k+1)·Δt], with Δt =
     `interval_length(params)` and s ∈ [0, 1] the fraction of the interval (for inputs
-    interpolated across it). The solver differentiates these steps stage by stage: the vector
-    field's Jacobian and Hessian-vector products at every RK4 stage point at once, chained by
-    small matrix products, so that its programs hold one copy of the field's derivatives.
-
-    and the problem is `(f, c, h) = outputs(z, X, params)` with X of shape (N, S+1, n_x),
-    exactly as a black-box problem returns them. Calling the instance, `problem(z, params)`,
+    interpolated across it); the problem is `(f, c, h) = outputs(z, X, params)` with X of
+    shape (N, S+1, n_x), exactly as a black-box problem returns them. The solver
+    differentiates the RK4 steps stage by stage (`_Shooting`), so that its programs hold one
+    copy of the field's derivatives. Calling the instance, `problem(z, params)`,
     is that black box. Set `affine_constraints` when c and h are affine in (z, X) jointly
     (terminal states, path bounds on states or controls): the Hessian then skips their
     (zero) curvature through the outputs; the dynamics' curvature is always included.
@@ -677,7 +675,7 @@ class _Shooting:
         t, y, s = jax.vmap(jax.vmap(stage_points, (0, None, None, 0)), (0, 0, 0, None))(
             states[:, :-1], v, ks, iis
         )  # (N, S, 4), (N, S, 4, n_x), (N, S, 4)
-        jac_f = _at_nodes(self._field_jacobian, v, y, t, s)  # (N, S, 4, n_x, m)
+        jac_f = _at_nodes(self._field_jacobian, (v,), y, t, s)  # (N, S, 4, n_x, m)
         inputs = jnp.broadcast_to(jnp.eye(nv, m, nx, dtype=states.dtype), (n_int, nv, m))
 
         def chain(x_sens, jac_i):  # x_sens (N, n_x, m): ∂x_i/∂ξ; jac_i (N, 4, n_x, m)
@@ -808,8 +806,7 @@ class _Shooting:
 
 def _at_nodes(fn, per_interval, *nodes):
     """`fn(*per_interval_k, *node)` at every RK4 stage point (N, S, 4, ...) of the intervals;
-    `per_interval` is an array or a tuple of arrays with a leading axis N."""
-    per_interval = per_interval if isinstance(per_interval, tuple) else (per_interval,)
+    `per_interval` is a tuple of arrays with a leading axis N."""
     axes = (None,) * len(per_interval) + (0,) * len(nodes)
     per_step = jax.vmap(jax.vmap(fn, in_axes=axes), in_axes=axes)
     return jax.vmap(per_step)(*per_interval, *nodes)

@@ -237,9 +237,8 @@ def precompile(substeps: int = DEFAULT_SUBSTEPS):
         scale=jnp.ones(1),
         z0=jnp.zeros((1, N_PAD)),
     )
-    return sharding.precompile(
-        batch_solver(substeps), example, CHUNK_SIZE
-    )  # as `reoptimise` calls it
+    # batch_solver(substeps) exactly as `reoptimise` calls it: the same cached function.
+    return sharding.precompile(batch_solver(substeps), example, CHUNK_SIZE)
 
 
 # Torques start at least this far inside their bounds (IPOPT's bound_push). A start on a bound
