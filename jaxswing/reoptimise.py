@@ -227,6 +227,10 @@ def batch_solver(substeps: int = DEFAULT_SUBSTEPS, options=REOPT_OPTIONS):
 
 def precompile(substeps: int = DEFAULT_SUBSTEPS):
     """Start compiling `reoptimise`'s solver in the background (`sharding.precompile`)."""
+    return sharding.precompile(*_solver_and_example(substeps))
+
+
+def _solver_and_example(substeps):
     from .assist import stack
 
     example = FamilyProblem(
@@ -238,7 +242,7 @@ def precompile(substeps: int = DEFAULT_SUBSTEPS):
         z0=jnp.zeros((1, N_PAD)),
     )
     # batch_solver(substeps) exactly as `reoptimise` calls it: the same cached function.
-    return sharding.precompile(batch_solver(substeps), example, CHUNK_SIZE)
+    return batch_solver(substeps), example, CHUNK_SIZE
 
 
 # Torques start at least this far inside their bounds (IPOPT's bound_push). A start on a bound
@@ -282,7 +286,8 @@ def reoptimise(models, families, start_params, positive_work, w, scales, substep
     problems = FamilyProblem(
         model=stack(models),
         family_onehot=jnp.asarray(np.stack([onehot(f) for f in families])),
-        w=jnp.full(len(models), float(w)),
+        # dtype given: a weakly typed w would make another program than `precompile`'s.
+        w=jnp.full(len(models), float(w), dtype=float),
         positive_work=jnp.asarray(positive_work, float),
         scale=jnp.asarray(scales, float),
         z0=jnp.asarray(

@@ -219,8 +219,9 @@ def _background():
 
 
 def _signature(block):
+    # Weak typing too: a weakly typed input makes another program.
     leaves, tree = jax.tree.flatten(block)
-    return tree, tuple((x.shape, str(x.dtype)) for x in leaves)
+    return tree, tuple((x.shape, str(x.dtype), getattr(x, "weak_type", False)) for x in leaves)
 
 
 def _precompiled(call, block):

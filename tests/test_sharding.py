@@ -10,6 +10,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from jaxswing import sharding
 
@@ -134,3 +135,34 @@ def test_precompiled_program_is_the_one_map_in_chunks_runs():
     # Blocks of another signature take the plain call.
     other, _ = sharding.chunk_blocks(jnp.arange(5), 2)
     assert sharding._precompiled(fn, other[0]) is fn
+
+
+def test_precompile_examples_have_the_signature_of_the_stages_blocks(monkeypatch):
+    # Otherwise the background compile is wasted: the stage misses it and compiles again.
+    from jaxswing import assist, reoptimise
+    from jaxswing.leg import calibrate
+
+    calls = []
+
+    class Called(Exception):
+        pass
+
+    def record(fn, tree, chunk_size, mesh=None):
+        calls.append((fn, sharding._signature(sharding.chunk_blocks(tree, chunk_size)[0][0])))
+        raise Called
+
+    monkeypatch.setattr(sharding, "map_in_chunks", record)
+    batch, _ = calibrate([0.8, 1.2])
+    models = [jax.tree.map(lambda x, i=i: x[i], batch) for i in range(2)]
+    with pytest.raises(Called):
+        assist.solve_eq3(models, [0.9, 0.99], [False, True])
+    start = np.zeros(reoptimise.N_PAD)
+    with pytest.raises(Called):
+        reoptimise.reoptimise(models, ["rms", "dismm"], [start, start], [False, True], 0.995, [1, 2])
+    precompiled = [
+        assist._solver_and_example(assist.DEFAULT_SUBSTEPS, assist.nlp.SolverOptions()),
+        reoptimise._solver_and_example(reoptimise.DEFAULT_SUBSTEPS),
+    ]
+    for (fn, signature), (fn_pre, example, chunk_size) in zip(calls, precompiled, strict=True):
+        assert fn is fn_pre
+        assert signature == sharding._signature(sharding.chunk_blocks(example, chunk_size)[0][0])
