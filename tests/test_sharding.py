@@ -158,7 +158,9 @@ def test_precompile_examples_have_the_signature_of_the_stages_blocks(monkeypatch
         assist.solve_eq3(models, [0.9, 0.99], [False, True])
     start = np.zeros(reoptimise.N_PAD)
     with pytest.raises(Called):
-        reoptimise.reoptimise(models, ["rms", "dismm"], [start, start], [False, True], 0.995, [1, 2])
+        reoptimise.reoptimise(
+            models, ["rms", "dismm"], [start, start], [False, True], 0.995, [1, 2]
+        )
     precompiled = [
         assist._solver_and_example(assist.DEFAULT_SUBSTEPS, assist.nlp.SolverOptions()),
         reoptimise._solver_and_example(reoptimise.DEFAULT_SUBSTEPS),
