@@ -31,7 +31,6 @@ import functools
 from collections.abc import Callable
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
@@ -84,23 +83,24 @@ def batch_size(tree) -> int:
 def pad_batch(tree, multiple: int):
     """Pad every leaf's leading axis to a multiple of `multiple` by repeating its last row.
 
-    **Returns:** `(padded, n)` with n the original batch size.
+    The batch plumbing here works on host (numpy) arrays: each eager JAX operation on a new
+    shape would compile a program of its own, and a sweep makes dozens of such shapes.
+
+    **Returns:** `(padded, n)` with n the original batch size; the leaves numpy arrays.
     """
     n = batch_size(tree)
     pad = -n % multiple
 
     def one(x):
-        if not pad:
-            return x
-        x = jnp.asarray(x)
-        return jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)])
+        x = np.asarray(x)
+        return np.concatenate([x, np.repeat(x[-1:], pad, axis=0)]) if pad else x
 
     return jax.tree.map(one, tree), n
 
 
 def unpad_batch(tree, n: int):
-    """The first `n` rows of every leaf."""
-    return jax.tree.map(lambda x: x[:n], tree)
+    """The first `n` rows of every leaf, as numpy arrays."""
+    return jax.tree.map(lambda x: np.asarray(x)[:n], tree)
 
 
 def shard_batch(tree, mesh: Mesh | None = None):
@@ -163,8 +163,9 @@ def chunk_blocks(tree, chunk_size: int, mesh: Mesh | None = None):
 
 
 def join_blocks(outs, n: int):
-    """The outputs of [`chunk_blocks`][]'s blocks joined along the batch axis, padding dropped."""
-    return jax.tree.map(lambda *xs: jnp.concatenate(xs)[:n], *outs)
+    """The outputs of [`chunk_blocks`][]'s blocks joined along the batch axis, padding dropped
+    (numpy arrays)."""
+    return jax.tree.map(lambda *xs: np.concatenate([np.asarray(x) for x in xs])[:n], *outs)
 
 
 def map_in_chunks(fn: Callable, tree, chunk_size: int, mesh: Mesh | None = None):
