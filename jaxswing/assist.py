@@ -157,7 +157,13 @@ def batch_solver(
 
 def precompile(substeps: int = DEFAULT_SUBSTEPS, options=nlp.SolverOptions()):
     """Start compiling `solve_eq3`'s solver in the background (`sharding.precompile`)."""
-    return sharding.precompile(*_solver_and_example(substeps, options))
+    example = _solver_and_example(substeps, options)
+    return sharding.precompile(*example, name=_program_name(substeps, options))
+
+
+def _program_name(substeps, options):
+    """The solver's program name between runs (`programs.stored`)."""
+    return f"assist.batch_solver({substeps}, {N_KNOTS}, {options!r})"
 
 
 def _solver_and_example(substeps, options):
@@ -227,7 +233,12 @@ def solve_eq3(
         positive_work=jnp.asarray(positive_work, float),
         scale=scale,
     )
-    res = sharding.map_in_chunks(batch_solver(substeps, N_KNOTS, options), problems, CHUNK_SIZE)
+    res = sharding.map_in_chunks(
+        batch_solver(substeps, N_KNOTS, options),
+        problems,
+        CHUNK_SIZE,
+        name=_program_name(substeps, options),
+    )
     diag = jax.device_get(_diagnostics(substeps)(batch_models, res.z))
     res = jax.device_get(res)
     out = []

@@ -227,7 +227,12 @@ def batch_solver(substeps: int = DEFAULT_SUBSTEPS, options=REOPT_OPTIONS):
 
 def precompile(substeps: int = DEFAULT_SUBSTEPS):
     """Start compiling `reoptimise`'s solver in the background (`sharding.precompile`)."""
-    return sharding.precompile(*_solver_and_example(substeps))
+    return sharding.precompile(*_solver_and_example(substeps), name=_program_name(substeps))
+
+
+def _program_name(substeps):
+    """The solver's program name between runs (`programs.stored`)."""
+    return f"reoptimise.batch_solver({substeps}, {REOPT_OPTIONS!r})"
 
 
 def _solver_and_example(substeps):
@@ -296,7 +301,8 @@ def reoptimise(models, families, start_params, positive_work, w, scales, substep
             )
         ),
     )
-    res = jax.device_get(sharding.map_in_chunks(batch_solver(substeps), problems, CHUNK_SIZE))
+    solver, name = batch_solver(substeps), _program_name(substeps)
+    res = jax.device_get(sharding.map_in_chunks(solver, problems, CHUNK_SIZE, name=name))
     out = []
     for i, family in enumerate(families):
         vec = np.asarray(_params(jnp.asarray(res.z[i]))[FAMILIES.index(family)])

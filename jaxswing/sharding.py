@@ -35,6 +35,8 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
+from . import programs
+
 AXIS = "batch"
 
 
@@ -168,18 +170,23 @@ def join_blocks(outs, n: int):
     return jax.tree.map(lambda *xs: np.concatenate([np.asarray(x) for x in xs])[:n], *outs)
 
 
-def map_in_chunks(fn: Callable, tree, chunk_size: int, mesh: Mesh | None = None):
+def map_in_chunks(
+    fn: Callable, tree, chunk_size: int, mesh: Mesh | None = None, name: str | None = None
+):
     """[`shard_map_batch`][] one block of `chunk_size` rows per device at a time.
 
     Every block has the same shape, so one compiled program serves every batch size (a
     sweep, its smoke run and the tests share it through the compilation cache), and each
     block iterates only until its own slowest problem has converged. The padding repeats
-    the last row and is dropped from the result.
+    the last row and is dropped from the result. With a `name` for `fn`'s program (stable
+    across runs, see `programs.stored`), a later run reads the traced program back instead
+    of tracing it again.
     """
     mesh = batch_mesh() if mesh is None else mesh
     blocks, n = chunk_blocks(tree, chunk_size, mesh)
-    call = fn if mesh.size == 1 else sharded_function(fn, 1, mesh)
-    call = _precompiled(call, blocks[0])
+    call = _precompiled(fn, mesh, blocks[0])
+    if call is None:
+        call = _program(fn, mesh, name, blocks[0])
     outs = [call(b) for b in blocks]
     if mesh.size > 1 and jax.process_count() > 1:
         from jax.experimental import multihost_utils
@@ -188,24 +195,39 @@ def map_in_chunks(fn: Callable, tree, chunk_size: int, mesh: Mesh | None = None)
     return join_blocks(outs, n)
 
 
-def precompile(fn: Callable, example, chunk_size: int, mesh: Mesh | None = None):
-    """Compile [`map_in_chunks`][]`(fn, ·, chunk_size)`'s program in a background thread.
+def _program(fn, mesh, name, block):
+    """What [`map_in_chunks`][] calls on each block."""
+    call = fn if mesh.size == 1 else sharded_function(fn, 1, mesh)
+    return call if name is None else programs.stored(call, name, block)
 
-    XLA compiles one program on one core and releases Python's lock meanwhile, so a sweep
-    that starts its later stages' big solver programs here compiles them while its earlier
-    stages run. `example` is any batch of the same structure and dtypes (values do not
-    matter; its blocks have the real ones' shapes). A later `map_in_chunks(fn, ...)` with
-    blocks of that signature waits for the program and runs it; if compilation failed, it
-    compiles again itself (and reports the error there).
+
+def precompile(
+    fn: Callable, example, chunk_size: int, mesh: Mesh | None = None, name: str | None = None
+):
+    """Compile [`map_in_chunks`][]`(fn, ·, chunk_size, name=name)`'s program in a background
+    thread.
+
+    A sweep that starts its later stages' big solver programs here compiles them while its
+    earlier stages run. `example` is any batch of the same structure and dtypes (values do
+    not matter; its blocks have the real ones' shapes). A later `map_in_chunks(fn, ...)`
+    with blocks of that signature waits for the program and runs it; if compilation failed,
+    it compiles again itself (and reports the error there).
+
+    XLA compiles one program at a time per process: meanwhile, the main thread's own
+    compilations wait (a cold sweep's small programs then take seconds each), while its
+    runs go on. With 2 cores, the total is about the same as without; the gain is in
+    running the earlier stages' solves during the big compiles.
 
     **Returns:** the `concurrent.futures.Future` of the compiled program.
     """
     mesh = batch_mesh() if mesh is None else mesh
     blocks, _ = chunk_blocks(example, chunk_size, mesh)
-    call = fn if mesh.size == 1 else sharded_function(fn, 1, mesh)
-    key = (call, _signature(blocks[0]))
+    block = blocks[0]
+    key = (fn, mesh, _signature(block))
     if key not in _PRECOMPILED:
-        _PRECOMPILED[key] = _background().submit(lambda: call.lower(blocks[0]).compile())
+        _PRECOMPILED[key] = _background().submit(
+            lambda: _program(fn, mesh, name, block).lower(block).compile()
+        )
     return _PRECOMPILED[key]
 
 
@@ -225,15 +247,15 @@ def _signature(block):
     return tree, tuple((x.shape, str(x.dtype), getattr(x, "weak_type", False)) for x in leaves)
 
 
-def _precompiled(call, block):
-    """The program `precompile` made for `call` on blocks like `block`, else `call`."""
-    future = _PRECOMPILED.get((call, _signature(block)))
+def _precompiled(fn, mesh, block):
+    """The program `precompile` made for `fn` on blocks like `block`, else None."""
+    future = _PRECOMPILED.get((fn, mesh, _signature(block)))
     if future is None:
-        return call
+        return None
     try:
         return future.result()
-    except Exception:  # noqa: BLE001 (the plain call below compiles again and raises it)
-        return call
+    except Exception:  # noqa: BLE001 (the plain call compiles again and raises it)
+        return None
 
 
 def sharded_function(fn: Callable, n_args: int = 1, mesh: Mesh | None = None):

@@ -225,7 +225,9 @@ def solve_pendulum(
     convergence report, one per problem, in order.
     """
     batch = stack_problems(problems)
-    res = sharding.map_in_chunks(batch_solver(config, options), batch, CHUNK_SIZE)
+    # Named for `programs.stored`: a later run reads the traced program back.
+    name = f"solve.batch_solver({config!r}, {options!r})"
+    res = sharding.map_in_chunks(batch_solver(config, options), batch, CHUNK_SIZE, name=name)
     diag = jax.device_get(_diagnostics(config)(res.z[:, :-1], batch))
     res = jax.device_get(res)
     out = []

@@ -152,12 +152,15 @@ def main(argv=None):
 
 
 def enable_compilation_cache():
-    """Keep compiled XLA programs between runs: a second run skips most of the JIT wait.
+    """Keep compiled XLA programs between runs, and the big solver programs in traced form
+    (`jaxswing.programs`): a second run skips most of the JIT wait.
 
-    The folder is `$JAXSWING_CACHE_DIR`, else `~/.cache/jaxswing/xla`; set the variable to an
-    empty string to turn the cache off.
+    The folder is `$JAXSWING_CACHE_DIR`, else `~/.cache/jaxswing/xla` (the traced programs
+    in its `exported/`); set the variable to an empty string to turn both off.
     """
     import jax
+
+    from jaxswing import programs
 
     folder = os.environ.get("JAXSWING_CACHE_DIR", str(Path.home() / ".cache" / "jaxswing" / "xla"))
     if folder:
@@ -166,6 +169,7 @@ def enable_compilation_cache():
         # program, tiny ones included, saved 7 s more of a cached smoke run but cost about as
         # much in writes on the first run.
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.1)
+        programs.enable(Path(folder) / "exported")
 
 
 def _write_json(path, obj):

@@ -53,6 +53,17 @@ SCRIPT = textwrap.dedent(
     sharding.precompile(solver, batch, 2).result()
     early = jax.device_get(sharding.map_in_chunks(solver, batch, 2))
     out["precompiled_z"] = float(np.max(np.abs(np.asarray(chunked.z) - np.asarray(early.z))))
+    # The program kept traced between runs (jaxswing.programs), then read back as a new run.
+    import tempfile
+    from jaxswing import programs
+    sharding._PRECOMPILED.clear()
+    jax.config.update("jax_compilation_cache_dir", tempfile.mkdtemp())
+    programs.enable(tempfile.mkdtemp())
+    stored = jax.device_get(sharding.map_in_chunks(solver, batch, 2, name="pendulum"))
+    programs._LOADED.clear()
+    again = jax.device_get(sharding.map_in_chunks(solver, batch, 2, name="pendulum"))
+    for name, res in (("stored_z", stored), ("read_back_z", again)):
+        out[name] = float(np.max(np.abs(np.asarray(chunked.z) - np.asarray(res.z))))
     print(json.dumps(out))
     """
 )
@@ -77,6 +88,7 @@ def test_sharded_pendulum_batch_equals_unsharded_on_two_cpu_devices():
         assert out[name] <= 1e-12, (name, out[name])
     assert out["chunked_z"] <= 1e-12 and out["chunked_iterations_equal"]
     assert out["precompiled_z"] == 0.0
+    assert out["stored_z"] == 0.0 and out["read_back_z"] == 0.0
 
 
 def test_one_device_is_the_plain_call():
@@ -130,11 +142,11 @@ def test_precompiled_program_is_the_one_map_in_chunks_runs():
     batch = jnp.arange(5.0)
     compiled = sharding.precompile(fn, jnp.zeros(3), 2).result()  # values do not matter
     blocks, _ = sharding.chunk_blocks(batch, 2)
-    assert sharding._precompiled(fn, blocks[0]) is compiled
+    assert sharding._precompiled(fn, sharding.batch_mesh(), blocks[0]) is compiled
     np.testing.assert_array_equal(sharding.map_in_chunks(fn, batch, 2), fn(batch))
     # Blocks of another signature take the plain call.
     other, _ = sharding.chunk_blocks(jnp.arange(5), 2)
-    assert sharding._precompiled(fn, other[0]) is fn
+    assert sharding._precompiled(fn, sharding.batch_mesh(), other[0]) is None
 
 
 def test_precompile_examples_have_the_signature_of_the_stages_blocks(monkeypatch):
@@ -147,8 +159,9 @@ def test_precompile_examples_have_the_signature_of_the_stages_blocks(monkeypatch
     class Called(Exception):
         pass
 
-    def record(fn, tree, chunk_size, mesh=None):
-        calls.append((fn, sharding._signature(sharding.chunk_blocks(tree, chunk_size)[0][0])))
+    def record(fn, tree, chunk_size, mesh=None, name=None):
+        block = sharding.chunk_blocks(tree, chunk_size)[0][0]
+        calls.append((fn, sharding._signature(block), name))
         raise Called
 
     monkeypatch.setattr(sharding, "map_in_chunks", record)
@@ -165,6 +178,12 @@ def test_precompile_examples_have_the_signature_of_the_stages_blocks(monkeypatch
         assist._solver_and_example(assist.DEFAULT_SUBSTEPS, assist.nlp.SolverOptions()),
         reoptimise._solver_and_example(reoptimise.DEFAULT_SUBSTEPS),
     ]
-    for (fn, signature), (fn_pre, example, chunk_size) in zip(calls, precompiled, strict=True):
-        assert fn is fn_pre
+    names = [
+        assist._program_name(assist.DEFAULT_SUBSTEPS, assist.nlp.SolverOptions()),
+        reoptimise._program_name(reoptimise.DEFAULT_SUBSTEPS),
+    ]
+    for (fn, signature, name), (fn_pre, example, chunk_size), name_pre in zip(
+        calls, precompiled, names, strict=True
+    ):
+        assert fn is fn_pre and name == name_pre
         assert signature == sharding._signature(sharding.chunk_blocks(example, chunk_size)[0][0])

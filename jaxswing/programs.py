@@ -1,0 +1,130 @@
+"""Solver programs kept between runs in their traced form (`jax.export`).
+
+JAX's persistent compilation cache spares a second run XLA's compile, but not the Python
+tracing and lowering that come before it: 2-8 s for each of the big solver programs, every
+run. [`stored`][] returns the program of a jitted call on blocks of one signature, traced on
+an earlier run and read back from disk, or traced now and written there. Either way the
+same deserialised module runs, so the compilation cache holds it after the first run.
+
+A program is found again by its name (the caller's, e.g. the solver factory and its
+arguments), its inputs' structure, shapes, dtypes and shardings, the jax version, the
+backend and devices, and a digest of jaxswing's source: any edit to the package traces
+afresh. Nothing is kept until [`enable`][] names a folder.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+import hashlib
+import os
+import pickle
+import re
+import threading
+from collections.abc import Callable
+from pathlib import Path
+
+import jax
+import jaxlib
+
+_FOLDER: Path | None = None
+_LOADED: dict = {}
+_LOCK = threading.Lock()
+
+
+def enable(folder: str | os.PathLike | None) -> None:
+    """Keep programs in `folder` (created if missing); None turns keeping off."""
+    global _FOLDER
+    _FOLDER = None if folder is None else Path(folder)
+
+
+def stored(call: Callable, name: str, block) -> Callable:
+    """A jitted function equal to `call` on inputs with `block`'s signature, from the folder
+    if an earlier run traced it, else traced now (and written there). Without a folder, or if
+    exporting fails, `call` itself.
+
+    **Arguments:**
+    - `call`: a jitted function of one pytree of arrays.
+    - `name`: what determines `call`'s program besides its inputs (stable across runs).
+    - `block`: an input (values do not matter).
+    """
+    if _FOLDER is None or jax.process_count() > 1:
+        return call
+    leaves, in_tree = jax.tree.flatten(block)
+    specs = [_spec(x) for x in leaves]
+    key = _key(name, in_tree, specs)
+    with _LOCK:
+        if key in _LOADED:
+            return _LOADED[key]
+    path = _FOLDER / f"{re.sub(r'[^A-Za-z0-9_.]', '_', name)[:40]}-{key}.exported"
+    try:
+        exported, out_tree = _read(path)
+    except Exception:  # noqa: BLE001 (missing, or unreadable: trace afresh and replace it)
+        try:
+            exported, out_tree = _export(call, in_tree, specs)
+        except Exception:  # noqa: BLE001 (a program that does not export runs as it is)
+            return call
+        _write(path, exported, out_tree)
+    run = jax.jit(lambda tree: jax.tree.unflatten(out_tree, exported.call(*jax.tree.leaves(tree))))
+    with _LOCK:
+        return _LOADED.setdefault(key, run)
+
+
+def _spec(x):
+    sharding = getattr(x, "sharding", None)
+    weak = getattr(x, "weak_type", False)
+    return jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=sharding, weak_type=weak)
+
+
+def _key(name, in_tree, specs):
+    devices = jax.devices()
+    parts = [
+        name,
+        str(in_tree),
+        [(s.shape, str(s.dtype), s.weak_type, str(s.sharding)) for s in specs],
+        jax.__version__,
+        jaxlib.__version__,
+        devices[0].platform,
+        [str(d) for d in devices],
+        jax.config.jax_enable_x64,
+        _source_digest(),
+    ]
+    return hashlib.sha256(repr(parts).encode()).hexdigest()[:32]
+
+
+@functools.cache
+def _source_digest():
+    digest = hashlib.sha256()
+    for path in sorted(Path(__file__).parent.glob("*.py")):
+        digest.update(path.name.encode() + path.read_bytes())
+    return digest.hexdigest()
+
+
+def _export(call, in_tree, specs):
+    out_trees = []
+
+    def flat(*leaves):
+        leaves_out, out_tree = jax.tree.flatten(call(jax.tree.unflatten(in_tree, leaves)))
+        out_trees.append(out_tree)
+        return leaves_out
+
+    exported = jax.export.export(jax.jit(flat))(*specs)
+    return exported, out_trees[0]
+
+
+def _read(path):
+    with open(path, "rb") as f:
+        serialized, out_tree = pickle.load(f)
+    return jax.export.deserialize(serialized), out_tree
+
+
+def _write(path, exported, out_tree):
+    tmp = path.with_name(f"{path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with open(tmp, "wb") as f:
+            pickle.dump((exported.serialize(), out_tree), f)
+        os.replace(tmp, path)
+    except OSError:  # a folder we cannot write: this run still has the program
+        with contextlib.suppress(OSError):
+            tmp.unlink(missing_ok=True)
