@@ -156,9 +156,8 @@ def batch_solver(
 
 
 def precompile(substeps: int = DEFAULT_SUBSTEPS, options=nlp.SolverOptions()):
-    """Start compiling `solve_eq3`'s solver in the background (`sharding.precompile`)."""
-    example = _solver_and_example(substeps, options)
-    return sharding.precompile(*example, name=_program_name(substeps, options))
+    """Start compiling `solve_eq3`'s solver in another process (`sharding.precompile`)."""
+    return sharding.precompile(_solver_and_example, substeps, options)
 
 
 def _program_name(substeps, options):
@@ -170,7 +169,8 @@ def _solver_and_example(substeps, options):
     example = Eq3Problem(model=stack([muscle_leg()]), w=0.9, positive_work=0.0, scale=1.0)
     example = jax.tree.map(lambda x: jnp.atleast_1d(jnp.asarray(x, float)), example)
     # batch_solver's arguments exactly as `solve_eq3` passes them: the same cached function.
-    return batch_solver(substeps, N_KNOTS, options), example, CHUNK_SIZE
+    solver = batch_solver(substeps, N_KNOTS, options)
+    return solver, example, CHUNK_SIZE, _program_name(substeps, options)
 
 
 @functools.cache

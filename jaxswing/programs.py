@@ -52,11 +52,10 @@ def stored(call: Callable, name: str, block) -> Callable:
         return call
     leaves, in_tree = jax.tree.flatten(block)
     specs = [_spec(x) for x in leaves]
-    key = _key(name, in_tree, specs)
+    path = _path(name, in_tree, specs)
     with _LOCK:
-        if key in _LOADED:
-            return _LOADED[key]
-    path = _FOLDER / f"{re.sub(r'[^A-Za-z0-9_.]', '_', name)[:40]}-{key}.exported"
+        if path in _LOADED:
+            return _LOADED[path]
     try:
         exported, out_tree = _read(path)
     except Exception:  # noqa: BLE001 (missing, or unreadable: trace afresh and replace it)
@@ -67,7 +66,25 @@ def stored(call: Callable, name: str, block) -> Callable:
         _write(path, exported, out_tree)
     run = jax.jit(lambda tree: jax.tree.unflatten(out_tree, exported.call(*jax.tree.leaves(tree))))
     with _LOCK:
-        return _LOADED.setdefault(key, run)
+        return _LOADED.setdefault(path, run)
+
+
+def folder() -> Path | None:
+    """Where programs are kept (None: nowhere)."""
+    return _FOLDER
+
+
+def is_stored(name: str, block) -> bool:
+    """Whether an earlier run kept the program `name` for inputs like `block`."""
+    if _FOLDER is None:
+        return False
+    leaves, in_tree = jax.tree.flatten(block)
+    return _path(name, in_tree, [_spec(x) for x in leaves]).exists()
+
+
+def _path(name, in_tree, specs):
+    key = _key(name, in_tree, specs)
+    return _FOLDER / f"{re.sub(r'[^A-Za-z0-9_.]', '_', name)[:40]}-{key}.exported"
 
 
 def _spec(x):

@@ -226,8 +226,8 @@ def batch_solver(substeps: int = DEFAULT_SUBSTEPS, options=REOPT_OPTIONS):
 
 
 def precompile(substeps: int = DEFAULT_SUBSTEPS):
-    """Start compiling `reoptimise`'s solver in the background (`sharding.precompile`)."""
-    return sharding.precompile(*_solver_and_example(substeps), name=_program_name(substeps))
+    """Start compiling `reoptimise`'s solver in another process (`sharding.precompile`)."""
+    return sharding.precompile(_solver_and_example, substeps)
 
 
 def _program_name(substeps):
@@ -247,7 +247,7 @@ def _solver_and_example(substeps):
         z0=jnp.zeros((1, N_PAD)),
     )
     # batch_solver(substeps) exactly as `reoptimise` calls it: the same cached function.
-    return batch_solver(substeps), example, CHUNK_SIZE
+    return batch_solver(substeps), example, CHUNK_SIZE, _program_name(substeps)
 
 
 # Torques start at least this far inside their bounds (IPOPT's bound_push). A start on a bound

@@ -50,7 +50,10 @@ SCRIPT = textwrap.dedent(
         np.array_equal(plain.iterations, chunked.iterations)
     )
     # The same blocks through a program compiled in the background (sharding.precompile).
-    sharding.precompile(solver, batch, 2).result()
+    import sys
+    sys.path.insert(0, "tests")
+    import test_sharding
+    sharding.precompile(test_sharding.pendulum_solver_and_example).result()
     early = jax.device_get(sharding.map_in_chunks(solver, batch, 2))
     out["precompiled_z"] = float(np.max(np.abs(np.asarray(chunked.z) - np.asarray(early.z))))
     # The program kept traced between runs (jaxswing.programs), then read back as a new run.
@@ -137,16 +140,61 @@ def test_map_in_chunks_calls_one_shape_and_equals_the_whole_call():
     assert out["empty"].shape == (11, 0)
 
 
-def test_precompiled_program_is_the_one_map_in_chunks_runs():
-    fn = jax.jit(jax.vmap(lambda x: jnp.sin(x) * 2.0))
+def pendulum_solver_and_example():
+    from jaxswing.solve import DiscreteConfig, batch_solver, pendulum_problem, stack_problems
+
+    example = stack_problems([pendulum_problem("rms", False, 1.0)])  # values do not matter
+    return batch_solver(DiscreteConfig(substeps=10)), example, 2, None
+
+
+TRACES = []
+
+
+def _sin(x):
+    TRACES.append(1)  # runs only while JAX traces
+    return jnp.sin(x) * 2.0
+
+
+SIN = jax.jit(jax.vmap(_sin))
+
+
+def sin_and_example(name=None):
+    return SIN, jnp.zeros(3), 2, name
+
+
+def test_precompiled_program_is_the_one_map_in_chunks_runs(monkeypatch):
+    monkeypatch.setattr(sharding, "_PRECOMPILED", {})
     batch = jnp.arange(5.0)
-    compiled = sharding.precompile(fn, jnp.zeros(3), 2).result()  # values do not matter
+    compiled = sharding.precompile(sin_and_example).result()  # in a thread: no programs folder
     blocks, _ = sharding.chunk_blocks(batch, 2)
-    assert sharding._precompiled(fn, sharding.batch_mesh(), blocks[0]) is compiled
-    np.testing.assert_array_equal(sharding.map_in_chunks(fn, batch, 2), fn(batch))
+    assert sharding._precompiled(SIN, sharding.batch_mesh(), blocks[0]) is compiled
+    np.testing.assert_array_equal(sharding.map_in_chunks(SIN, batch, 2), SIN(batch))
     # Blocks of another signature take the plain call.
     other, _ = sharding.chunk_blocks(jnp.arange(5), 2)
-    assert sharding._precompiled(fn, sharding.batch_mesh(), other[0]) is None
+    assert sharding._precompiled(SIN, sharding.batch_mesh(), other[0]) is None
+
+
+def test_precompile_in_another_process_leaves_the_program_to_read_back(tmp_path, monkeypatch):
+    from jaxswing import programs
+
+    monkeypatch.setattr(sharding, "_PRECOMPILED", {})
+    monkeypatch.setattr(programs, "_LOADED", {})
+    programs.enable(tmp_path)
+    try:
+        TRACES.clear()
+        future = sharding.precompile(sin_and_example, "sin-in-a-process")
+        assert future.result() is None and not TRACES  # compiled elsewhere
+        block = sharding.chunk_blocks(jnp.zeros(3), 2)[0][0]
+        assert programs.is_stored("sin-in-a-process", block)
+        batch = jnp.arange(5.0)
+        out = sharding.map_in_chunks(SIN, batch, 2, name="sin-in-a-process")
+        assert not TRACES  # read back, not traced here
+        np.testing.assert_array_equal(out, jax.vmap(lambda x: jnp.sin(x) * 2.0)(batch))
+        # A program an earlier run kept needs nothing.
+        monkeypatch.setattr(sharding, "_PRECOMPILED", {})
+        assert sharding.precompile(sin_and_example, "sin-in-a-process") is None
+    finally:
+        programs.enable(None)
 
 
 def test_precompile_examples_have_the_signature_of_the_stages_blocks(monkeypatch):
@@ -178,12 +226,8 @@ def test_precompile_examples_have_the_signature_of_the_stages_blocks(monkeypatch
         assist._solver_and_example(assist.DEFAULT_SUBSTEPS, assist.nlp.SolverOptions()),
         reoptimise._solver_and_example(reoptimise.DEFAULT_SUBSTEPS),
     ]
-    names = [
-        assist._program_name(assist.DEFAULT_SUBSTEPS, assist.nlp.SolverOptions()),
-        reoptimise._program_name(reoptimise.DEFAULT_SUBSTEPS),
-    ]
-    for (fn, signature, name), (fn_pre, example, chunk_size), name_pre in zip(
-        calls, precompiled, names, strict=True
+    for (fn, signature, name), (fn_pre, example, chunk_size, name_pre) in zip(
+        calls, precompiled, strict=True
     ):
         assert fn is fn_pre and name == name_pre
         assert signature == sharding._signature(sharding.chunk_blocks(example, chunk_size)[0][0])

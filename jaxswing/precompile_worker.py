@@ -1,0 +1,37 @@
+"""The process `sharding.precompile` starts: trace and compile one program into the
+`programs` folder and the compilation cache, for the process that asked to read back.
+
+    python -m jaxswing.precompile_worker JOB.pkl
+
+JOB.pkl holds the target ("module:function"), its arguments, and the JAX settings, programs
+folder and device count of the process that asked.
+"""
+
+import importlib
+import os
+import pickle
+import sys
+
+
+def main(job_path):
+    with open(job_path, "rb") as f:
+        job = pickle.load(f)
+    import jax
+
+    for name, value in job["config"].items():
+        jax.config.update(name, value)
+    from jaxswing import programs, sharding
+
+    if jax.device_count() != job["device_count"]:
+        sys.exit(f"{jax.device_count()} devices here, {job['device_count']} in the caller")
+    programs.enable(job["programs"])
+    module, qualname = job["target"].split(":")
+    fn, example, chunk_size, name = getattr(importlib.import_module(module), qualname)(*job["args"])
+    mesh = sharding.batch_mesh()
+    block = sharding.chunk_blocks(example, chunk_size, mesh)[0][0]
+    sharding._program(fn, mesh, name, block).lower(block).compile()
+
+
+if __name__ == "__main__":
+    os.nice(5)  # behind the process that waits for us: its own work comes first
+    main(sys.argv[1])
