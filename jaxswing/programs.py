@@ -40,8 +40,9 @@ def enable(folder: str | os.PathLike | None) -> None:
 
 def stored(call: Callable, name: str, block) -> Callable:
     """A jitted function equal to `call` on inputs with `block`'s signature, from the folder
-    if an earlier run traced it, else traced now (and written there). Without a folder, or if
-    exporting fails, `call` itself.
+    if an earlier run traced it, else traced now (and written there). Without a folder, if
+    exporting fails, or with several JAX processes (`jax.distributed`: each would write the
+    same file), `call` itself.
 
     **Arguments:**
     - `call`: a jitted function of one pytree of arrays.
