@@ -30,6 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import nlp, sharding
+from . import precompile as ahead_of_time
 from .families import forward_gate
 from .leg import (
     DEFAULT_SUBSTEPS,
@@ -156,8 +157,8 @@ def batch_solver(
 
 
 def precompile(substeps: int = DEFAULT_SUBSTEPS, options=nlp.SolverOptions()):
-    """Start compiling `solve_eq3`'s solver in another process (`sharding.precompile`)."""
-    return sharding.precompile(_solver_and_example, substeps, options)
+    """Start compiling `solve_eq3`'s solver in another process (`precompile.start`)."""
+    return ahead_of_time.start(_solver_and_example, substeps, options)
 
 
 def _program_name(substeps, options):

@@ -1,4 +1,4 @@
-"""The process `sharding.precompile` starts: trace and compile one program into the
+"""The process `precompile.start` starts: trace and compile one program into the
 `programs` folder and the compilation cache, for the process that asked to read back.
 
     python -m jaxswing.precompile_worker JOB.pkl
@@ -29,7 +29,7 @@ def main(job_path):
     fn, example, chunk_size, name = getattr(importlib.import_module(module), qualname)(*job["args"])
     mesh = sharding.batch_mesh()
     block = sharding.chunk_blocks(example, chunk_size, mesh)[0][0]
-    sharding._program(fn, mesh, name, block).lower(block).compile()
+    sharding.program(fn, mesh, name, block).lower(block).compile()
 
 
 if __name__ == "__main__":

@@ -25,6 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import nlp, sharding
+from . import precompile as ahead_of_time
 from .families import (
     FAMILIES,
     LOCATION_NAMES,
@@ -226,8 +227,8 @@ def batch_solver(substeps: int = DEFAULT_SUBSTEPS, options=REOPT_OPTIONS):
 
 
 def precompile(substeps: int = DEFAULT_SUBSTEPS):
-    """Start compiling `reoptimise`'s solver in another process (`sharding.precompile`)."""
-    return sharding.precompile(_solver_and_example, substeps)
+    """Start compiling `reoptimise`'s solver in another process (`precompile.start`)."""
+    return ahead_of_time.start(_solver_and_example, substeps)
 
 
 def _program_name(substeps):

@@ -27,9 +27,7 @@ is gathered back to every process (`multihost_utils.process_allgather`).
 
 from __future__ import annotations
 
-import atexit
 import functools
-import threading
 from collections.abc import Callable
 
 import jax
@@ -37,7 +35,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
-from . import programs
+from . import precompile, programs
 
 AXIS = "batch"
 
@@ -186,9 +184,9 @@ def map_in_chunks(
     """
     mesh = batch_mesh() if mesh is None else mesh
     blocks, n = chunk_blocks(tree, chunk_size, mesh)
-    call = _precompiled(fn, mesh, blocks[0])
+    call = precompile.compiled(fn, mesh, blocks[0])
     if call is None:
-        call = _program(fn, mesh, name, blocks[0])
+        call = program(fn, mesh, name, blocks[0])
     outs = [call(b) for b in blocks]
     if mesh.size > 1 and jax.process_count() > 1:
         from jax.experimental import multihost_utils
@@ -197,159 +195,10 @@ def map_in_chunks(
     return join_blocks(outs, n)
 
 
-def _program(fn, mesh, name, block):
-    """What [`map_in_chunks`][] calls on each block."""
+def program(fn, mesh, name, block):
+    """What [`map_in_chunks`][]`(fn, ..., mesh, name)` calls on blocks like `block`."""
     call = fn if mesh.size == 1 else sharded_function(fn, 1, mesh)
     return call if name is None else programs.stored(call, name, block)
-
-
-def precompile(target: Callable, *args):
-    """Compile a program of [`map_in_chunks`][] ahead of its first call, in another process.
-
-    `target(*args)` returns `(fn, example, chunk_size, name)`: `map_in_chunks`'s arguments
-    but the batch (`name` may be None), for which `example` stands (values do not matter; its blocks have the
-    real ones' shapes). A sweep that starts its later stages' big solver programs here
-    compiles them on a spare core while its earlier stages run. A later `map_in_chunks(fn,
-    ..., name=name)` with blocks of that signature waits for the program, then reads it back
-    (`programs.stored`) and loads it from the compilation cache; if compiling failed, it
-    compiles again itself (and reports the error there). A program an earlier run kept needs
-    nothing here.
-
-    Why a process: XLA compiles one program at a time per process, so a big program
-    compiling in a background thread makes every small program the main thread needs
-    meanwhile wait (seconds each, a core idle). The other process runs `target(*args)`
-    itself, so `target` must be a module-level function and `args` picklable; it has this
-    process's XLA flags, JAX settings and devices, so it writes the files this process
-    reads. Without a compilation cache and a `programs` folder, or with several JAX
-    processes, the program compiles in a background thread instead.
-
-    **Returns:** a `concurrent.futures.Future` (done when the program is ready), or None.
-    """
-    fn, example, chunk_size, name = target(*args)
-    mesh = batch_mesh()
-    block = chunk_blocks(example, chunk_size, mesh)[0][0]
-    key = (fn, mesh, _signature(block))
-    if key in _PRECOMPILED or (name is not None and programs.is_stored(name, block)):
-        return _PRECOMPILED.get(key)
-    importable = target.__module__ != "__main__" and "<" not in target.__qualname__
-    if (
-        importable
-        and name is not None
-        and jax.config.jax_compilation_cache_dir
-        and programs.folder() is not None
-        and jax.process_count() == 1
-    ):
-        job = {
-            "target": f"{target.__module__}:{target.__qualname__}",
-            "args": args,
-            "config": {k: getattr(jax.config, k) for k in _CONFIG_SHARED},
-            "programs": str(programs.folder()),
-            "device_count": jax.device_count(),
-        }
-        _PRECOMPILED[key] = _in_process(_run_compile_process, job, _import_root(target))
-    else:
-        _PRECOMPILED[key] = _in_process(
-            lambda: _program(fn, mesh, name, block).lower(block).compile()
-        )
-    return _PRECOMPILED[key]
-
-
-_PRECOMPILED: dict = {}
-
-# Settings the compiling process takes from this one: the same program, cached in the same place.
-_CONFIG_SHARED = (
-    "jax_enable_x64",
-    "jax_compilation_cache_dir",
-    "jax_persistent_cache_min_compile_time_secs",
-    "jax_persistent_cache_min_entry_size_bytes",
-)
-
-
-def _signature(block):
-    # Weak typing too: a weakly typed input makes another program.
-    leaves, tree = jax.tree.flatten(block)
-    return tree, tuple((x.shape, str(x.dtype), getattr(x, "weak_type", False)) for x in leaves)
-
-
-def _precompiled(fn, mesh, block):
-    """The program `precompile` compiled in this process for `fn` on blocks like `block`;
-    None if there is none, if it failed, or once another process has compiled it (the
-    caller then reads it back)."""
-    future = _PRECOMPILED.get((fn, mesh, _signature(block)))
-    if future is None:
-        return None
-    try:
-        return future.result()
-    except Exception:  # noqa: BLE001 (the plain call compiles again and raises it)
-        return None
-
-
-def _in_process(work, *args):
-    """`work(*args)` in a daemon thread (an interrupted run exits at once), as a Future."""
-    import concurrent.futures
-
-    future = concurrent.futures.Future()
-
-    def run():
-        if future.set_running_or_notify_cancel():
-            try:
-                future.set_result(work(*args))
-            except BaseException as e:  # noqa: BLE001 (handed to whoever waits on it)
-                future.set_exception(e)
-
-    threading.Thread(target=run, name="precompile", daemon=True).start()
-    return future
-
-
-_RUNNING: set = set()
-
-
-@atexit.register
-def _kill_compile_processes():
-    for proc in list(_RUNNING):
-        proc.kill()
-
-
-def _run_compile_process(job, root):
-    import os
-    import pickle
-    import subprocess
-    import sys
-    import tempfile
-
-    with tempfile.TemporaryDirectory(prefix="jaxswing-precompile-") as tmp:
-        job_path = os.path.join(tmp, "job.pkl")
-        with open(job_path, "wb") as f:
-            pickle.dump(job, f)
-        env = dict(os.environ)
-        env["PYTHONPATH"] = os.pathsep.join(p for p in (root, env.get("PYTHONPATH")) if p)
-        env["XLA_PYTHON_CLIENT_PREALLOCATE"] = "false"  # an accelerator's memory stays ours
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "jaxswing.precompile_worker", job_path],
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.PIPE,
-            env=env,
-        )
-        _RUNNING.add(proc)
-        try:
-            _, err = proc.communicate()
-        finally:
-            _RUNNING.discard(proc)
-    if proc.returncode != 0:
-        lines = err.decode(errors="replace").strip().splitlines() or ["(no output)"]
-        raise RuntimeError(f"precompile {job['target']}: exit {proc.returncode}: {lines[-1]}")
-
-
-def _import_root(target):
-    """The sys.path entry from which `target`'s module was imported."""
-    import os
-    import sys
-
-    path = os.path.abspath(sys.modules[target.__module__].__file__)
-    depth = target.__module__.count(".") + (os.path.basename(path) == "__init__.py")
-    for _ in range(depth + 1):
-        path = os.path.dirname(path)
-    return path
 
 
 def sharded_function(fn: Callable, n_args: int = 1, mesh: Mesh | None = None):

@@ -104,7 +104,7 @@ def main(argv=None):
     from jaxswing import stages
 
     # The muscle and profile stages' big solver programs compile on the second core while the
-    # stages before them run (jaxswing.sharding.precompile).
+    # stages before them run (jaxswing.precompile).
     if "muscle" in args.stages:
         from jaxswing import assist
 

@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxswing import sharding
+from jaxswing import precompile, sharding
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -49,17 +49,18 @@ SCRIPT = textwrap.dedent(
     out["chunked_iterations_equal"] = bool(
         np.array_equal(plain.iterations, chunked.iterations)
     )
-    # The same blocks through a program compiled in the background (sharding.precompile).
+    # The same blocks through a program compiled in the background (jaxswing.precompile).
     import sys
     sys.path.insert(0, "tests")
     import test_sharding
-    sharding.precompile(test_sharding.pendulum_solver_and_example).result()
+    from jaxswing import precompile
+    precompile.start(test_sharding.pendulum_solver_and_example).result()
     early = jax.device_get(sharding.map_in_chunks(solver, batch, 2))
     out["precompiled_z"] = float(np.max(np.abs(np.asarray(chunked.z) - np.asarray(early.z))))
     # The program kept traced between runs (jaxswing.programs), then read back as a new run.
     import tempfile
     from jaxswing import programs
-    sharding._PRECOMPILED.clear()
+    precompile._STARTED.clear()
     jax.config.update("jax_compilation_cache_dir", tempfile.mkdtemp())
     programs.enable(tempfile.mkdtemp())
     stored = jax.device_get(sharding.map_in_chunks(solver, batch, 2, name="pendulum"))
@@ -163,26 +164,26 @@ def sin_and_example(name=None):
 
 
 def test_precompiled_program_is_the_one_map_in_chunks_runs(monkeypatch):
-    monkeypatch.setattr(sharding, "_PRECOMPILED", {})
+    monkeypatch.setattr(precompile, "_STARTED", {})
     batch = jnp.arange(5.0)
-    compiled = sharding.precompile(sin_and_example).result()  # in a thread: no programs folder
+    compiled = precompile.start(sin_and_example).result()  # in a thread: no programs folder
     blocks, _ = sharding.chunk_blocks(batch, 2)
-    assert sharding._precompiled(SIN, sharding.batch_mesh(), blocks[0]) is compiled
+    assert precompile.compiled(SIN, sharding.batch_mesh(), blocks[0]) is compiled
     np.testing.assert_array_equal(sharding.map_in_chunks(SIN, batch, 2), SIN(batch))
     # Blocks of another signature take the plain call.
     other, _ = sharding.chunk_blocks(jnp.arange(5), 2)
-    assert sharding._precompiled(SIN, sharding.batch_mesh(), other[0]) is None
+    assert precompile.compiled(SIN, sharding.batch_mesh(), other[0]) is None
 
 
 def test_precompile_in_another_process_leaves_the_program_to_read_back(tmp_path, monkeypatch):
     from jaxswing import programs
 
-    monkeypatch.setattr(sharding, "_PRECOMPILED", {})
+    monkeypatch.setattr(precompile, "_STARTED", {})
     monkeypatch.setattr(programs, "_LOADED", {})
     programs.enable(tmp_path)
     try:
         TRACES.clear()
-        future = sharding.precompile(sin_and_example, "sin-in-a-process")
+        future = precompile.start(sin_and_example, "sin-in-a-process")
         assert future.result() is None and not TRACES  # compiled elsewhere
         block = sharding.chunk_blocks(jnp.zeros(3), 2)[0][0]
         assert programs.is_stored("sin-in-a-process", block)
@@ -191,8 +192,8 @@ def test_precompile_in_another_process_leaves_the_program_to_read_back(tmp_path,
         assert not TRACES  # read back, not traced here
         np.testing.assert_array_equal(out, jax.vmap(lambda x: jnp.sin(x) * 2.0)(batch))
         # A program an earlier run kept needs nothing.
-        monkeypatch.setattr(sharding, "_PRECOMPILED", {})
-        assert sharding.precompile(sin_and_example, "sin-in-a-process") is None
+        monkeypatch.setattr(precompile, "_STARTED", {})
+        assert precompile.start(sin_and_example, "sin-in-a-process") is None
     finally:
         programs.enable(None)
 
@@ -209,7 +210,7 @@ def test_precompile_examples_have_the_signature_of_the_stages_blocks(monkeypatch
 
     def record(fn, tree, chunk_size, mesh=None, name=None):
         block = sharding.chunk_blocks(tree, chunk_size)[0][0]
-        calls.append((fn, sharding._signature(block), name))
+        calls.append((fn, precompile._signature(block), name))
         raise Called
 
     monkeypatch.setattr(sharding, "map_in_chunks", record)
@@ -230,4 +231,4 @@ def test_precompile_examples_have_the_signature_of_the_stages_blocks(monkeypatch
         calls, precompiled, strict=True
     ):
         assert fn is fn_pre and name == name_pre
-        assert signature == sharding._signature(sharding.chunk_blocks(example, chunk_size)[0][0])
+        assert signature == precompile._signature(sharding.chunk_blocks(example, chunk_size)[0][0])
