@@ -10,6 +10,7 @@ a spare core while its earlier stages run; `sharding.map_in_chunks` then runs th
 from __future__ import annotations
 
 import atexit
+import logging
 import threading
 from collections.abc import Callable
 
@@ -94,7 +95,8 @@ def compiled(fn, mesh, block):
         return None
     try:
         return future.result()
-    except Exception:  # noqa: BLE001 (the plain call compiles again and raises it)
+    except Exception as e:  # noqa: BLE001 (the call compiles again, and raises a real error)
+        logging.getLogger(__name__).warning("%s; compiling it here instead", e)
         return None
 
 
@@ -140,6 +142,7 @@ def _run_compile_process(job, root):
         env["XLA_PYTHON_CLIENT_PREALLOCATE"] = "false"  # an accelerator's memory stays ours
         proc = subprocess.Popen(
             [sys.executable, "-m", "jaxswing.precompile_worker", job_path],
+            stdin=subprocess.DEVNULL,
             stdout=subprocess.DEVNULL,
             stderr=subprocess.PIPE,
             env=env,
