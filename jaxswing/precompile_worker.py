@@ -11,6 +11,8 @@ import importlib
 import os
 import pickle
 import sys
+import threading
+import time
 
 
 def main(job_path):
@@ -32,6 +34,19 @@ def main(job_path):
     sharding.program(fn, mesh, name, block).lower(block).compile()
 
 
+def _exit_with_parent():
+    """Stop when the process that asked is gone (killed, say): nobody would read our files."""
+    parent = os.getppid()
+
+    def watch():
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        os._exit(1)
+
+    threading.Thread(target=watch, daemon=True).start()
+
+
 if __name__ == "__main__":
+    _exit_with_parent()
     os.nice(5)  # behind the process that waits for us: its own work comes first
     main(sys.argv[1])
