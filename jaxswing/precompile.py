@@ -81,9 +81,10 @@ _CONFIG_SHARED = (
 
 
 def _signature(block):
-    # Weak typing too: a weakly typed input makes another program.
+    # Blocks are host arrays or laid out from them (`sharding.chunk_blocks`), never weakly
+    # typed: structure, shapes and dtypes determine the program.
     leaves, tree = jax.tree.flatten(block)
-    return tree, tuple((x.shape, str(x.dtype), getattr(x, "weak_type", False)) for x in leaves)
+    return tree, tuple((x.shape, str(x.dtype)) for x in leaves)
 
 
 def compiled(fn, mesh, block):

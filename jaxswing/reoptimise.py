@@ -292,7 +292,6 @@ def reoptimise(models, families, start_params, positive_work, w, scales, substep
     problems = FamilyProblem(
         model=stack(models),
         family_onehot=jnp.asarray(np.stack([onehot(f) for f in families])),
-        # dtype given: a weakly typed w would make another program than `precompile`'s.
         w=jnp.full(len(models), float(w), dtype=float),
         positive_work=jnp.asarray(positive_work, float),
         scale=jnp.asarray(scales, float),

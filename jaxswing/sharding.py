@@ -86,7 +86,9 @@ def pad_batch(tree, multiple: int):
     """Pad every leaf's leading axis to a multiple of `multiple` by repeating its last row.
 
     The batch plumbing here works on host (numpy) arrays: each eager JAX operation on a new
-    shape would compile a program of its own, and a sweep makes dozens of such shapes.
+    shape would compile a program of its own, and a sweep makes dozens of such shapes. Host
+    arrays are never weakly typed either, so a block's program depends only on its shapes
+    and dtypes (a weakly typed input would lower to another program).
 
     **Returns:** `(padded, n)` with n the original batch size; the leaves numpy arrays.
     """

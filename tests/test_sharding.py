@@ -232,3 +232,13 @@ def test_precompile_examples_have_the_signature_of_the_stages_blocks(monkeypatch
     ):
         assert fn is fn_pre and name == name_pre
         assert signature == precompile._signature(sharding.chunk_blocks(example, chunk_size)[0][0])
+
+
+def test_blocks_of_weakly_typed_inputs_have_the_plain_signature():
+    # A weakly typed input lowers to another program: blocks are host arrays, never weak.
+    weak, plain = jnp.full(3, 0.5), jnp.full(3, 0.5, dtype=float)
+    assert weak.weak_type and not plain.weak_type
+    (block_weak, *_), _ = sharding.chunk_blocks({"w": weak}, 2)
+    (block_plain, *_), _ = sharding.chunk_blocks({"w": plain}, 2)
+    assert not getattr(block_weak["w"], "weak_type", False)
+    assert precompile._signature(block_weak) == precompile._signature(block_plain)
