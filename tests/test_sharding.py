@@ -236,7 +236,7 @@ def test_precompile_examples_have_the_signature_of_the_stages_blocks(monkeypatch
 
 def test_blocks_of_weakly_typed_inputs_have_the_plain_signature():
     # A weakly typed input lowers to another program: blocks are host arrays, never weak.
-    weak, plain = jnp.full(3, 0.5), jnp.full(3, 0.5, dtype=float)
+    weak, plain = jnp.full(4, 0.5), jnp.full(4, 0.5, dtype=float)  # whole blocks: no padding
     assert weak.weak_type and not plain.weak_type
     (block_weak, *_), _ = sharding.chunk_blocks({"w": weak}, 2)
     (block_plain, *_), _ = sharding.chunk_blocks({"w": plain}, 2)
