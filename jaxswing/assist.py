@@ -161,17 +161,18 @@ def precompile(substeps: int = DEFAULT_SUBSTEPS, options=nlp.SolverOptions()):
     return ahead_of_time.start(_solver_and_example, substeps, options)
 
 
-def _program_name(substeps, options):
-    """The solver's program name between runs (`programs.stored`)."""
-    return f"assist.batch_solver({substeps}, {N_KNOTS}, {options!r})"
+def _solver(substeps, options):
+    """What `solve_eq3` maps over its blocks: (solver, block size, program name for
+    `programs.stored`). `precompile` builds its program from the same."""
+    name = f"assist.batch_solver({substeps}, {N_KNOTS}, {options!r})"
+    return batch_solver(substeps, N_KNOTS, options), CHUNK_SIZE, name
 
 
 def _solver_and_example(substeps, options):
+    solver, chunk_size, name = _solver(substeps, options)
     example = Eq3Problem(model=stack([muscle_leg()]), w=0.9, positive_work=0.0, scale=1.0)
     example = jax.tree.map(lambda x: jnp.atleast_1d(jnp.asarray(x, float)), example)
-    # batch_solver's arguments exactly as `solve_eq3` passes them: the same cached function.
-    solver = batch_solver(substeps, N_KNOTS, options)
-    return solver, example, CHUNK_SIZE, _program_name(substeps, options)
+    return solver, example, chunk_size, name
 
 
 @functools.cache
@@ -234,12 +235,8 @@ def solve_eq3(
         positive_work=jnp.asarray(positive_work, float),
         scale=scale,
     )
-    res = sharding.map_in_chunks(
-        batch_solver(substeps, N_KNOTS, options),
-        problems,
-        CHUNK_SIZE,
-        name=_program_name(substeps, options),
-    )
+    solver, chunk_size, name = _solver(substeps, options)
+    res = sharding.map_in_chunks(solver, problems, chunk_size, name=name)
     diag = jax.device_get(_diagnostics(substeps)(batch_models, res.z))
     res = jax.device_get(res)
     out = []

@@ -231,14 +231,17 @@ def precompile(substeps: int = DEFAULT_SUBSTEPS):
     return ahead_of_time.start(_solver_and_example, substeps)
 
 
-def _program_name(substeps):
-    """The solver's program name between runs (`programs.stored`)."""
-    return f"reoptimise.batch_solver({substeps}, {REOPT_OPTIONS!r})"
+def _solver(substeps):
+    """What `reoptimise` maps over its blocks: (solver, block size, program name for
+    `programs.stored`). `precompile` builds its program from the same."""
+    name = f"reoptimise.batch_solver({substeps}, {REOPT_OPTIONS!r})"
+    return batch_solver(substeps), CHUNK_SIZE, name
 
 
 def _solver_and_example(substeps):
     from .assist import stack
 
+    solver, chunk_size, name = _solver(substeps)
     example = FamilyProblem(
         model=stack([muscle_leg()]),
         family_onehot=jnp.asarray(onehot("rms"))[None],
@@ -247,8 +250,7 @@ def _solver_and_example(substeps):
         scale=jnp.ones(1),
         z0=jnp.zeros((1, N_PAD)),
     )
-    # batch_solver(substeps) exactly as `reoptimise` calls it: the same cached function.
-    return batch_solver(substeps), example, CHUNK_SIZE, _program_name(substeps)
+    return solver, example, chunk_size, name
 
 
 # Torques start at least this far inside their bounds (IPOPT's bound_push). A start on a bound
@@ -301,8 +303,8 @@ def reoptimise(models, families, start_params, positive_work, w, scales, substep
             )
         ),
     )
-    solver, name = batch_solver(substeps), _program_name(substeps)
-    res = jax.device_get(sharding.map_in_chunks(solver, problems, CHUNK_SIZE, name=name))
+    solver, chunk_size, name = _solver(substeps)
+    res = jax.device_get(sharding.map_in_chunks(solver, problems, chunk_size, name=name))
     out = []
     for i, family in enumerate(families):
         vec = np.asarray(_params(jnp.asarray(res.z[i]))[FAMILIES.index(family)])

@@ -103,7 +103,7 @@ def main(argv=None):
     import jaxswing  # noqa: F401  (enables float64)
     from jaxswing import stages
 
-    # The muscle and profile stages' big solver programs compile on the second core while the
+    # The muscle and profile stages' big solver programs compile in another process while the
     # stages before them run (jaxswing.precompile).
     if "muscle" in args.stages:
         from jaxswing import assist
