@@ -70,7 +70,6 @@ class SolverOptions:
     inertia_floor: float = 1e-8
     max_step: float = 10.0
     debug: bool = False
-    line_search_chunk: int = 4  # shorter steps tried at once once the full step and SOC fail
     damping_after: int = 4  # a step cut to 2^-damping_after or shorter damps the next Hessian
     damping_min: float = 1e-6  # the first damping, relative to the Hessian's largest diagonal
 
@@ -299,8 +298,8 @@ def solve(
         ratio = jnp.where(dv < 0, -tau * v / jnp.where(dv < 0, dv, -1.0), jnp.inf)
         return jnp.minimum(1.0, jnp.min(ratio, initial=jnp.inf))
 
-    def body(state):
-        z, s, y, lam, mu, nu, it, _, d, cache, rho = state
+    def step(z, s, y, lam, mu, nu, rho, d, cache, payload):
+        """One Newton step with its line search, from the point whose derivatives are `d`."""
         f, c, h, grad, jc, jh = d
         # Newton step on the perturbed KKT conditions, condensed to (dz, dy).
         sigma = lam / s
@@ -339,118 +338,116 @@ def solve(
         # Near the optimum the merit's decrease drowns in round-off: allow for it.
         roundoff = 1e-12 * jnp.maximum(1.0, jnp.abs(phi0))
 
-        def trial(z_t, s_newton):
+        # The line search tries, one at a time, the full step; with equalities its second-order
+        # correction (it pulls them back onto c = 0: avoids the Maratos effect at the curved
+        # terminal constraints); then the shorter steps a_primal·2^-j. It takes the first
+        # acceptable one, else the last one tried (the shortest step). One trial rollout in the program, one or
+        # two per iteration near the optimum (for a vmapped batch: while any member searches).
+        ladder = 2 if m_eq else 1  # index of the first shorter step
+        last = ladder + o.line_search_steps - 2
+
+        def candidate(j, c_full):
+            alpha = a_primal * 0.5 ** jnp.maximum(j - ladder + 1, 0)
+            z_t = z + alpha * dz
+            if m_eq:
+                soc = jc.T @ _solve(jc @ jc.T + 1e-14 * jnp.eye(m_eq), c_full)
+                z_t = jnp.where(j == 1, z_t - soc, z_t)
+            return alpha, z_t
+
+        def search(carry):
+            j, _, _, c_full, _ = carry
+            alpha, z_t = candidate(j, c_full)
             values, payload = ev.values(z_t)
             f_t, c_t, h_t = split(values)
             h_t = mask_h(h_t)
             # Slack reset: a slack may rise to meet h(z) (never below the Newton slack), so a
             # curved inequality does not count as violated where it is satisfied.
-            s_t = jnp.maximum(s_newton, h_t) if m_in else s_newton
-            return merit(f_t, c_t, h_t, s_t, mu, nu), s_t, c_t, payload
+            s_t = jnp.maximum(s + alpha * ds, h_t) if m_in else s + alpha * ds
+            phi = merit(f_t, c_t, h_t, s_t, mu, nu)
+            ok = (phi <= phi0 + 1e-4 * alpha * slope + roundoff) & jnp.isfinite(phi)
+            c_full = jnp.where(j == 0, c_t, c_full)
+            return j + 1, ok | (j >= last), ok, c_full, (alpha, z_t, s_t, payload)
 
-        def accept(phi, alpha):
-            return (phi <= phi0 + 1e-4 * alpha * slope + roundoff) & jnp.isfinite(phi)
-
-        # The full step first, then its second-order correction, then (only where both fail)
-        # the shorter steps of the ladder a_primal·2^-j: the first acceptable one is taken,
-        # the shortest one if none is; this is the step the whole ladder evaluated at once
-        # would give, at the cost of one or two trial rollouts per iteration near the optimum.
-        alphas = a_primal * 0.5 ** jnp.arange(o.line_search_steps)
-        phi_full, s_full, c_full, pay_full = trial(z + a_primal * dz, s + a_primal * ds)
-        ok_full = accept(phi_full, a_primal)
-        # Second-order correction of the full step: pull the equalities back onto c = 0
-        # (avoids the Maratos effect at the curved terminal constraints).
-        z_soc = z + a_primal * dz
-        if m_eq:
-            z_soc = z_soc - jc.T @ _solve(jc @ jc.T + 1e-14 * jnp.eye(m_eq), c_full)
-        # Evaluated only where the full step failed (for a batch: if it failed anywhere).
-        (phi_soc, s_soc, pay_soc), _ = jax.lax.while_loop(
-            lambda carry: ~carry[1],
-            lambda carry: (_drop_third(trial(z_soc, s + a_primal * ds)), jnp.asarray(True)),
-            ((jnp.asarray(jnp.inf, z.dtype), s_full, pay_full), ok_full),
+        start = (
+            jnp.asarray(0),
+            jnp.asarray(False),
+            jnp.asarray(False),
+            jnp.zeros(m_eq, z.dtype),
+            (a_primal, z, s, payload),  # any value of the right shapes
         )
-        soc_ok = accept(phi_soc, a_primal) & ~ok_full
-
-        best = (jnp.asarray(0), s_full, pay_full)
-        chunk = max(1, min(o.line_search_chunk, o.line_search_steps - 1))
-        if o.line_search_steps > 1:
-
-            def search(carry):
-                j0, _, found = carry
-                idx = jnp.minimum(j0 + jnp.arange(chunk), o.line_search_steps - 1)
-                a = alphas[idx]
-                phis, s_t, _, pay_t = jax.vmap(lambda a: trial(z + a * dz, s + a * ds))(a)
-                ok = accept(phis, a) & (j0 + jnp.arange(chunk) < o.line_search_steps)
-                last = j0 + chunk >= o.line_search_steps
-                first = jnp.where(jnp.any(ok), jnp.argmax(ok), chunk - 1)
-                take = jnp.any(ok) | last
-                pick = jax.tree.map(
-                    lambda new, old: jnp.where(take, new, old),
-                    (idx[first], s_t[first], jax.tree.map(lambda p: p[first], pay_t)),
-                    found,
-                )
-                return j0 + chunk, take, pick
-
-            _, _, best = jax.lax.while_loop(
-                lambda carry: ~carry[1],
-                search,
-                (jnp.asarray(1), ok_full | soc_ok, best),
-            )
-        pick, s_pick, pay_pick = best
-        alpha = alphas[pick]
-        z_new = jnp.where(soc_ok, z_soc, z + alpha * dz)
-        s_new = jnp.where(soc_ok, s_soc, s_pick)
-        pay_new = jax.tree.map(lambda a, b: jnp.where(soc_ok, a, b), pay_soc, pay_pick)
-        y_new = y + jnp.where(soc_ok, a_primal, alpha) * dy
+        j, _, ok, _, (alpha, z_new, s_new, pay_new) = jax.lax.while_loop(
+            lambda carry: ~carry[1], search, start
+        )
+        taken = j - 1
+        y_new = y + alpha * dy
         # Keep λ within a factor of μ/s (IPOPT's κ_Σ safeguard), so Σ stays sane.
         lam_new = jnp.clip(lam + a_dual * dlam, mu / (1e10 * s_new), 1e10 * mu / s_new)
         if ineq_active is not None:
             lam_new = jnp.where(active, lam_new, 0.0)
+        if o.debug:
+            jax.debug.print("mu {:.1e} alpha {:.2e} candidate {} f {:.9e}", mu, alpha, taken, f)
+        # A step the line search cut to α ≤ 2^-4 of the boundary step means the quadratic model
+        # is far off along dz: damp the next Hessian, ×10 for each such step, and undamp once
+        # full steps are accepted again. Newton's endgame is unchanged.
+        full = ok & (taken < ladder)
+        short = ~full & (taken - ladder + 1 >= o.damping_after)
+        rho_new = jnp.where(
+            short,
+            jnp.clip(10.0 * rho, o.damping_min, 1e6),
+            jnp.where(full, jnp.where(rho > o.damping_min, 0.1 * rho, 0.0), rho),
+        )
+        return z_new, s_new, y_new, lam_new, nu, pay_new, rho_new
 
-        d_new, cache_new = derivatives(z_new, pay_new)
-        _, c2, h2, grad2, jc2, jh2 = d_new
-        e_mu = errors(grad2, jc2, jh2, c2, h2, s_new, y_new, lam_new, mu)
+    def body(state):
+        """The derivatives at the current point, its convergence test and barrier update, then
+        (unless it stops there) one step: a program holds one copy of the derivatives."""
+        z, s, y, lam, mu, nu, it, _, _, _, pay, rho = state
+        d, cache = derivatives(z, pay)
+        _, c, h, grad, jc, jh = d
+        first = it == 0
+        e_mu = errors(grad, jc, jh, c, h, s, y, lam, mu)
         barrier_done = jnp.max(jnp.stack(e_mu)) <= 10.0 * mu
-        mu_new = jnp.where(
-            barrier_done,
+        mu = jnp.where(
+            barrier_done & ~first,
             jnp.maximum(o.tol_complementarity / 10.0, jnp.minimum(0.2 * mu, mu**1.5)),
             mu,
         )
-        e_dual, e_primal, e_comp = errors(grad2, jc2, jh2, c2, h2, s_new, y_new, lam_new, 0.0)
+        e_dual, e_primal, e_comp = errors(grad, jc, jh, c, h, s, y, lam, 0.0)
         done = (
-            (e_dual <= o.tol_dual)
+            ~first
+            & (e_dual <= o.tol_dual)
             & (e_primal <= o.tol_constraint)
             & (e_comp <= o.tol_complementarity)
         )
         if o.debug:
             jax.debug.print(
-                "it {} mu {:.1e} alpha {:.2e} soc {} dual {:.2e} primal {:.2e} comp {:.2e} f {:.9e}",
+                "it {} mu {:.1e} dual {:.2e} primal {:.2e} comp {:.2e} f {:.9e}",
                 it,
                 mu,
-                alpha,
-                soc_ok,
                 e_dual,
                 e_primal,
                 e_comp,
-                d_new[0],
+                d[0],
             )
-        # A step the line search cut to α ≤ 2^-4 of the boundary step means the quadratic model
-        # is far off along dz: damp the next Hessian, ×10 for each such step, and undamp once
-        # full steps are accepted again. Newton's endgame is unchanged.
-        short = ~(ok_full | soc_ok) & (pick >= o.damping_after)
-        rho_new = jnp.where(
-            short,
-            jnp.clip(10.0 * rho, o.damping_min, 1e6),
-            jnp.where(ok_full | soc_ok, jnp.where(rho > o.damping_min, 0.1 * rho, 0.0), rho),
+        stop = done | (it >= o.max_iterations)
+
+        # A step only while one is needed (for a vmapped batch: while any member needs one).
+        def stepped(carry):
+            z, s, y, lam, nu, pay, rho = carry[0]
+            return step(z, s, y, lam, mu, nu, rho, d, cache, pay), jnp.asarray(True)
+
+        (z, s, y, lam, nu, pay, rho), _ = jax.lax.while_loop(
+            lambda carry: ~carry[1], stepped, ((z, s, y, lam, nu, pay, rho), stop)
         )
-        return z_new, s_new, y_new, lam_new, mu_new, nu, it + 1, done, d_new, cache_new, rho_new
+        return z, s, y, lam, mu, nu, it + jnp.where(stop, 0, 1), done, stop, d, pay, rho
 
-    def cond(state):
-        return (state[6] < o.max_iterations) & ~state[7]
-
-    d0, cache0 = derivatives(z0, None)
-    s0 = jnp.maximum(d0[2], 1e-2)
+    values0, pay0 = ev.values(z0)
+    s0 = jnp.maximum(mask_h(split(values0)[2]), 1e-2)
     dtype = z0.dtype
+    # The derivatives' slot holds those of the last point (the result's); zeros before the first.
+    d0 = jax.tree.map(
+        lambda a: jnp.zeros(a.shape, a.dtype), jax.eval_shape(lambda: derivatives(z0, pay0)[0])
+    )
     state = (
         z0,
         s0,
@@ -460,11 +457,12 @@ def solve(
         jnp.asarray(1.0, dtype),
         jnp.asarray(0),
         jnp.asarray(False),
+        jnp.asarray(False),
         d0,
-        cache0,
+        pay0,
         jnp.asarray(0.0, dtype),
     )
-    z, _, y, lam, _, _, it, done, d, _, _ = jax.lax.while_loop(cond, body, state)
+    z, _, y, lam, _, _, it, done, _, d, _, _ = jax.lax.while_loop(lambda st: ~st[8], body, state)
     f, c, h, grad, jc, jh = d
     return NLPResult(
         z=z,
@@ -817,11 +815,6 @@ def _at_grid_points(fn, states, v):
     n, s1 = states.shape[:2]
     per_interval = jax.vmap(fn, in_axes=(0, None, None, 0))
     return jax.vmap(per_interval, in_axes=(0, 0, 0, None))(states, v, jnp.arange(n), jnp.arange(s1))
-
-
-def _drop_third(values):
-    phi, s, _, payload = values
-    return phi, s, payload
 
 
 def _amax(x):
