@@ -146,28 +146,25 @@ RK4_B = (1 / 6, 2 / 6, 2 / 6, 1 / 6)
 
 def rk4_stages(field, x, t0, dt, substeps, i, points=False):
     """The four stage derivatives k_1..k_4 (4, n_state) of RK4 step i of an interval; with
-    `points`, also the stage points (t, y, s) they were evaluated at."""
+    `points`, also the stage points (t, y, s) they were evaluated at.
+
+    The stages are a loop (`lax.scan`), so that a program holds one copy of the field per
+    rollout, not four: the muscle field is most of a program's size, and of its compile."""
     h = dt / substeps
     t = t0 + i * h
     s = i / substeps
     ds = 1.0 / substeps
-    ys = [x, None, None, None]
-    ts = (t, t + h / 2, t + h / 2, t + h)
-    ss = (s, s + ds / 2, s + ds / 2, s + ds)
-    k1 = field(ts[0], x, ss[0])
-    ys[1] = x + h / 2 * k1
-    k2 = field(ts[1], ys[1], ss[1])
-    ys[2] = x + h / 2 * k2
-    k3 = field(ts[2], ys[2], ss[2])
-    ys[3] = x + h * k3
-    k4 = field(ts[3], ys[3], ss[3])
-    ks = jnp.stack([k1, k2, k3, k4])
+
+    def stage(k_prev, a):
+        point = (t + a * h, x + a * h * k_prev, s + a * ds)
+        k = field(*point)
+        return k, (k, point)
+
+    _, (ks, (ts, ys, ss)) = jax.lax.scan(
+        stage, jnp.zeros_like(x), jnp.asarray(RK4_A, jnp.result_type(x, float))
+    )
     if points:
-        return ks, (
-            jnp.stack(jnp.broadcast_arrays(*ts)),
-            jnp.stack(ys),
-            jnp.stack(jnp.broadcast_arrays(*ss)),
-        )
+        return ks, (ts, ys, ss)
     return ks
 
 
