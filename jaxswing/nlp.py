@@ -36,9 +36,12 @@ grid states (`ShootingProblem.path_constraints`) keep their Jacobian factored th
 intervals (`_Rows`), and rows a problem does not have are marked absent (`ineq_active`)
 instead of costing barrier iterations.
 
-**Speed without changing the iterates.** The line search evaluates the full step, then (only
-where it failed) the second-order correction, and only then, while any member of a
-`vmap`ped batch still needs it, the shorter steps in chunks (`line_search_chunk`); the
+**Speed without changing the iterates.** Compile time is what a user waits for, so a solver
+program holds one copy of each costly piece: each pass of the loop takes the derivatives at
+its point, tests convergence and only then steps (one derivatives site, not one before the
+loop and one after the step), and the line search tries its candidates (the full step, the
+second-order correction where there are equalities, then the shorter steps) one at a time in
+one loop around one trial rollout, while any member of a `vmap`ped batch still searches; the
 accepted step is the one the full ladder would pick. The lowest eigenvalue for the inertia
 correction is computed only when a Cholesky factorisation shows that the shift may be
 needed (for a whole batch: if any member needs it). The small dense linear algebra (LU
