@@ -344,8 +344,9 @@ def solve(
         # The line search tries, one at a time, the full step; with equalities its second-order
         # correction (it pulls them back onto c = 0: avoids the Maratos effect at the curved
         # terminal constraints); then the shorter steps a_primal·2^-j. It takes the first
-        # acceptable one, else the last one tried (the shortest step). One trial rollout in the program, one or
-        # two per iteration near the optimum (for a vmapped batch: while any member searches).
+        # acceptable one, else the last one tried (the shortest step). One trial rollout in the
+        # program; one or two per iteration near the optimum (for a vmapped batch: while any
+        # member searches).
         ladder = 2 if m_eq else 1  # index of the first shorter step
         last = ladder + o.line_search_steps - 2
 
