@@ -14,9 +14,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import paper
+from . import paper, plots
 from .assist import DEFAULT_W, assisted_swing, eq3_terms, solve_eq3
 from .export import default_limits, export_profile, profile_document, profile_name
+from .families import family_torque
 from .fit import fit_trajectories
 from .leg import calibrate
 from .params import natural_frequency
@@ -76,6 +77,8 @@ def run(freqs, out, smoke, progress, summary=None):
         [scales[i] for _, _, i in cases],
     )
     reopt = dict(zip(cases, reopt))
+
+    _fit_figures(trajectories, fits, reopt, freqs, out)  # drawn while the validation runs
 
     n_subjects = 20 if smoke else N_SUBJECTS
     progress(f"profiles: validating on {n_subjects} perturbed subjects per frequency")
@@ -144,7 +147,7 @@ def run(freqs, out, smoke, progress, summary=None):
             )
     bad = [e for e in entries if not e["converged"]]
     progress(f"profiles: {len(entries) - len(bad)}/{len(entries)} re-optimisations converged")
-    _figures(entries, trajectories, fits, reopt, cases, freqs, out)
+    _table1_figure(entries, freqs, out)
     write_table1(entries, freqs, out)
     return entries
 
@@ -182,69 +185,50 @@ def _pct(k):
     return f"{round(100 * k)}% NF"
 
 
-def _figures(entries, trajectories, fits, reopt, cases, freqs, out):
-    import matplotlib.pyplot as plt
-
-    from .families import family_torque
-
+def _fit_figures(trajectories, fits, reopt, freqs, out):
+    """Figs. 5, 7, 9 analogues, queued for the figure thread (`plots.draw_later`)."""
     angle = np.linspace(-20, 30, 201)
     for fam, fig_no in (("rms", 5), ("pkk", 7), ("dismm", 9)):
-        fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
-        for ax, pw in zip(axes, (False, True)):
+        panels = []
+        for pw in (False, True):
+            curves = []
             for i, k in enumerate(freqs):
                 traj = trajectories[(fam, pw, i)]
-                th = np.degrees(np.asarray(traj.state[..., 0])).ravel()
-                tq = np.asarray(traj.torque_nm).ravel()
-                line = ax.plot(th, tq, lw=1, alpha=0.6, label=f"{_pct(k)} discrete optimum")[0]
-                fit = fits[(fam, pw, i)]
-                ax.plot(
-                    angle,
-                    np.asarray(family_torque(fam, jnp.asarray(fit.params_vec), angle)),
-                    "--",
-                    color=line.get_color(),
-                    label=f"{_pct(k)} fit (RMSE {fit.rmse_nm:.2f} N·m)",
+                fit, reoptimised = fits[(fam, pw, i)], reopt[(fam, pw, i)]["params_vec"]
+                optimum = (
+                    np.degrees(np.asarray(traj.state[..., 0])).ravel(),
+                    np.asarray(traj.torque_nm).ravel(),
                 )
-                ro = reopt[(fam, pw, i)]
-                ax.plot(
-                    angle,
-                    np.asarray(family_torque(fam, jnp.asarray(ro["params_vec"]), angle)),
-                    "-",
-                    lw=2,
-                    color=line.get_color(),
-                    label=f"{_pct(k)} re-optimised",
+                curves.append(
+                    (
+                        _pct(k),
+                        optimum,
+                        f"fit (RMSE {fit.rmse_nm:.2f} N·m)",
+                        angle,
+                        np.asarray(family_torque(fam, jnp.asarray(fit.params_vec), angle)),
+                        np.asarray(family_torque(fam, jnp.asarray(reoptimised), angle)),
+                    )
                 )
-            ax.axhline(0, color="0.6", lw=0.8)
-            ax.set_title(f"{profile_name(fam, pw)} ({'positive' if pw else 'general'} work)")
-            ax.set_xlabel("hip angle θ (deg)")
-            ax.grid(alpha=0.3)
-            ax.legend(fontsize=6)
-        axes[0].set_ylabel("torque (N·m)")
-        fig.suptitle(
-            f"Fig. {fig_no} analogue: {fam.upper()} parameterisation over the discrete optima"
-        )
-        fig.tight_layout()
-        fig.savefig(out / "figures" / f"fit_{fam}.png", dpi=120)
-        plt.close(fig)
+            work = "positive" if pw else "general"
+            panels.append((f"{profile_name(fam, pw)} ({work} work)", curves))
+        title = f"Fig. {fig_no} analogue: {fam.upper()} parameterisation over the discrete optima"
+        plots.draw_later(plots.family_fits, panels, title, out / "figures" / f"fit_{fam}.png")
+
+
+def _table1_figure(entries, freqs, out):
     names = list(paper.TABLE1)
     grid = np.full((len(names), len(freqs)), np.nan)
     for e in entries:
         grid[names.index(e["name"]), freqs.index(e["freq_factor"])] = 100 * e["pr"]
-    fig, ax = plt.subplots(figsize=(6, 4))
-    im = ax.imshow(grid, cmap="RdBu", vmin=-60, vmax=60)
-    ax.set_xticks(range(len(freqs)), [_pct(k) for k in freqs])
-    ax.set_yticks(range(len(names)), names)
-    for r in range(len(names)):
-        for c in range(len(freqs)):
-            paper_value = paper.TABLE1[names[r]].get(freqs[c])
-            text = f"{grid[r, c]:.1f}%" + (
-                f"\n({100 * paper_value:.1f}%)" if paper_value is not None else ""
-            )
-            ax.text(c, r, text, ha="center", va="center", fontsize=7)
-    fig.colorbar(im, label="PR, change in RMS τ_b (%)")
-    ax.set_title("Table 1: ours (paper in brackets)")
-    fig.tight_layout()
-    fig.savefig(out / "figures" / "table1_heatmap.png", dpi=120)
-    plt.close(fig)
+    theirs = [[100 * paper.TABLE1[n].get(k, np.nan) for k in freqs] for n in names]
+    plots.draw_later(
+        plots.table1_heatmap,
+        grid,
+        theirs,
+        names,
+        [_pct(k) for k in freqs],
+        out / "figures" / "table1_heatmap.png",
+    )
 
 
 def write_table1(entries, freqs, out):

@@ -7,11 +7,10 @@ import math
 
 import numpy as np
 
-from . import __version__
+from . import __version__, plots
 from .costs import REGULARISATION, SMOOTHING
 from .nlp import SolverOptions
 from .params import LegParams, natural_frequency, swing_task
-from .plots import muscle_swing, torque_vs_angle, tradeoff
 from .solve import DiscreteConfig, pendulum_problem, solve_pendulum
 
 FULL_CONFIG = DiscreteConfig()
@@ -109,7 +108,7 @@ def pendulum_stage(freqs, costs, out, smoke, progress):
             ]
             name = f"pendulum_{cost}{'_pw' if pw else ''}.png"
             title = f"Pendulum optimum, cost {cost}, {'positive work' if pw else 'general work'}"
-            torque_vs_angle(curves, title, out / "figures" / name)
+            plots.draw_later(plots.torque_vs_angle, curves, title, out / "figures" / name)
     return entries
 
 
@@ -196,7 +195,8 @@ def muscle_stage(freqs, out, smoke, progress):
             for e in entries
             if e["w"] == DEFAULT_W and e["positive_work"] == pw
         ]
-        torque_vs_angle(
+        plots.draw_later(
+            plots.torque_vs_angle,
             curves,
             f"DISMM: eq. 3 optimum, w = {DEFAULT_W}, {'positive work' if pw else 'general work'}",
             figures / f"dismm_discrete{'_pw' if pw else ''}.png",
@@ -213,7 +213,7 @@ def muscle_stage(freqs, out, smoke, progress):
                     [e["w"] for e in sel],
                 )
             )
-    tradeoff(series, figures / "eq3_tradeoff.png")
+    plots.draw_later(plots.tradeoff, series, figures / "eq3_tradeoff.png")
     # One assisted and one unassisted swing, muscle by muscle (first frequency, default w).
     e = next(e for e in entries if e["w"] == DEFAULT_W and not e["positive_work"])
     model = per[entries.index(e)]
@@ -234,7 +234,8 @@ def muscle_stage(freqs, out, smoke, progress):
                 (f"{name} {label}", np.asarray(ms.force_n[..., j]).ravel())
             )
         curves["θ (deg)"].append((label, np.degrees(np.asarray(traj.state[..., 0])).ravel()))
-    muscle_swing(
+    plots.draw_later(
+        plots.muscle_swing,
         t,
         curves,
         f"Muscle states, {_pct(e['freq_factor'])}, w = {DEFAULT_W}",

@@ -144,6 +144,9 @@ def main(argv=None):
         progress(f"stage {stage}: done in {timing[stage]:.1f} s")
         summary["timing"] = timing
         _write_json(summary_path, summary)
+    from jaxswing import plots
+
+    plots.wait()  # the stages' figures, drawn in a thread while the next stage ran
     timing["total"] = round(time.perf_counter() - t_all, 3)
     summary["timing"] = timing
     _write_json(summary_path, summary)
