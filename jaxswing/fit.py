@@ -32,6 +32,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import sharding
 from .families import (
     LOCATION_NAMES,
     FamilyBounds,
@@ -166,9 +167,15 @@ def _levenberg_marquardt(residual, z0, iterations):
     return z, c
 
 
+# Data sets per device and block (`sharding.map_in_chunks`): a sweep's 8 per family in one
+# block over two devices, a smoke run's 4 on the same program.
+FIT_CHUNK = 4
+
+
 @functools.cache
 def _batch_fitter(family: str, options: FitOptions):
-    """A jitted fit of a batch of data sets (leading axis) for one family."""
+    """A jitted fit of a batch of data sets (a tuple of arrays with a leading axis: angles,
+    torques, weights, positive work) for one family."""
     bounds = options.bounds
     fractions = jnp.asarray(_location_starts(len(LOCATION_NAMES[family]), options.n_starts))
 
@@ -195,7 +202,7 @@ def _batch_fitter(family: str, options: FitOptions):
             "start_rmse_nm": jnp.sqrt(2.0 * costs / total),
         }
 
-    return jax.jit(jax.vmap(one))
+    return jax.jit(jax.vmap(lambda data: one(*data)))
 
 
 def fit_families(
@@ -232,8 +239,11 @@ def fit_families(
         )
     if not np.all(np.asarray(jnp.sum(weights, axis=1)) > 0):
         raise ValueError("every data set needs some positive weight")
-    out = jax.device_get(
-        _batch_fitter(family, options)(angle_deg, torque_nm, weights, jnp.asarray(pw, float))
+    out = sharding.map_in_chunks(
+        _batch_fitter(family, options),
+        (angle_deg, torque_nm, weights, jnp.asarray(pw, float)),
+        FIT_CHUNK,
+        name=f"fit.batch_fitter({family!r}, {options!r})",
     )
     return [
         FitResult(

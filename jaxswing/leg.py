@@ -107,7 +107,7 @@ import jax
 import jax.numpy as jnp
 from jax.typing import ArrayLike
 
-from . import muscle
+from . import muscle, sharding
 from .muscle import BICEPS_FEMORIS, RECTUS_FEMORIS, MuscleParams
 from .params import (
     GRAVITY_M_S2,
@@ -801,14 +801,21 @@ class CalibrationReport(NamedTuple):
     """Timing, end state and RMS τ_b of the unassisted swing with the calibrated gains."""
 
 
-@functools.partial(jax.jit, static_argnames=("substeps", "iterations"))
-def _calibrate_batch(models, substeps, iterations):
+# Models per device and block (`sharding.map_in_chunks`): the default four frequencies in one
+# block over two devices, and a smoke run's two on the same program.
+CALIBRATION_CHUNK = 2
+
+
+@functools.cache
+def _batch_calibrator(substeps, iterations):
+    """What [`calibrate`][] maps over its blocks of models."""
+
     def one(model):
         z, cost, grad = _levenberg_marquardt(model, substeps, iterations)
         calibrated = with_gains(model, *jnp.exp(z))
         return calibrated, cost, grad, swing_report(calibrated, substeps=substeps)
 
-    return jax.vmap(one)(models)
+    return jax.jit(jax.vmap(one))
 
 
 def calibrate(
@@ -857,7 +864,12 @@ def calibrate(
     batch = dataclasses.replace(
         batch, controller=dataclasses.replace(batch.controller, swing_time_s=times)
     )
-    calibrated, cost, grad, swing = _calibrate_batch(batch, substeps, iterations)
+    calibrated, cost, grad, swing = sharding.map_in_chunks(
+        _batch_calibrator(substeps, iterations),
+        batch,
+        CALIBRATION_CHUNK,
+        name=f"leg.calibrate({substeps}, {iterations})",
+    )
     c = calibrated.controller
     meets = (
         (jnp.abs(swing.theta_end_deg - jnp.degrees(c.thetaT_rad)) < FEASIBILITY["theta_deg"])

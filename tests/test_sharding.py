@@ -213,8 +213,8 @@ def test_precompile_examples_have_the_signature_of_the_stages_blocks(monkeypatch
         calls.append((fn, precompile._signature(block), name))
         raise Called
 
+    batch, _ = calibrate([0.8, 1.2])  # before the patch: calibration maps over blocks too
     monkeypatch.setattr(sharding, "map_in_chunks", record)
-    batch, _ = calibrate([0.8, 1.2])
     models = [jax.tree.map(lambda x, i=i: x[i], batch) for i in range(2)]
     with pytest.raises(Called):
         assist.solve_eq3(models, [0.9, 0.99], [False, True])
