@@ -175,6 +175,19 @@ def _solver_and_example(substeps, options):
     return solver, example, chunk_size, name
 
 
+def unassisted_scale(models: MuscleLeg, substeps: int = DEFAULT_SUBSTEPS) -> np.ndarray:
+    """∫τ_b² dt of each unassisted swing of a batch of models (leading axis): eq. 3's scale.
+
+    Like the reports, it runs in the solver's blocks (`sharding.map_in_chunks`): a smoke
+    run's batches share the default run's program, and a later run reads it back."""
+    return sharding.map_in_chunks(
+        _unassisted_scale(substeps, N_KNOTS),
+        models,
+        CHUNK_SIZE,
+        name=f"assist.unassisted_scale({substeps}, {N_KNOTS})",
+    )
+
+
 @functools.cache
 def _unassisted_scale(substeps, n_knots):
     return jax.jit(jax.vmap(lambda m: eq3_terms(m, jnp.zeros(n_knots), substeps)[0]))
@@ -182,6 +195,8 @@ def _unassisted_scale(substeps, n_knots):
 
 @functools.cache
 def _diagnostics(substeps):
+    """Every solution's report, over a batch of (model, knot torques)."""
+
     def one(model, u):
         traj = assisted_swing(model, u, substeps)
         tau_b = bio_torque_of(traj, model)
@@ -204,7 +219,7 @@ def _diagnostics(substeps):
             ),
         }
 
-    return jax.jit(jax.vmap(one))
+    return jax.jit(jax.vmap(lambda solution: one(*solution)))
 
 
 def _report_with_gate(model, u, substeps):
@@ -228,7 +243,7 @@ def solve_eq3(
     effort, timing error, end state, convergence report), in order.
     """
     batch_models = stack(models)
-    scale = _unassisted_scale(substeps, N_KNOTS)(batch_models)
+    scale = unassisted_scale(batch_models, substeps)
     problems = Eq3Problem(
         model=batch_models,
         w=jnp.asarray(weights, float),
@@ -237,8 +252,12 @@ def solve_eq3(
     )
     solver, chunk_size, name = _solver(substeps, options)
     res = sharding.map_in_chunks(solver, problems, chunk_size, name=name)
-    diag = jax.device_get(_diagnostics(substeps)(batch_models, res.z))
-    res = jax.device_get(res)
+    diag = sharding.map_in_chunks(
+        _diagnostics(substeps),
+        (batch_models, res.z),
+        CHUNK_SIZE,
+        name=f"assist.diagnostics({substeps})",
+    )
     out = []
     for i in range(len(models)):
         d = {k: np.asarray(v[i]) for k, v in diag.items()}

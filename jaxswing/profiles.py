@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import paper, plots
-from .assist import DEFAULT_W, assisted_swing, eq3_terms, solve_eq3
+from .assist import DEFAULT_W, assisted_swing, solve_eq3, unassisted_scale
 from .export import default_limits, export_profile, profile_document, profile_name
 from .families import family_torque
 from .fit import fit_trajectories
@@ -67,7 +67,7 @@ def run(freqs, out, smoke, progress, summary=None):
     progress(
         f"profiles: re-optimising {len(cases)} profiles on the muscle leg (eq. 3, w = {DEFAULT_W})"
     )
-    scales = [float(eq3_terms(models[i], jnp.zeros(20))[0]) for i in range(len(freqs))]
+    scales = unassisted_scale(models_batch).tolist()
     reopt = reoptimise(
         [models[i] for _, _, i in cases],
         [f for f, _, _ in cases],

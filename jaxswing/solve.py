@@ -228,8 +228,13 @@ def solve_pendulum(
     # Named for `programs.stored`: a later run reads the traced program back.
     name = f"solve.batch_solver({config!r}, {options!r})"
     res = sharding.map_in_chunks(batch_solver(config, options), batch, CHUNK_SIZE, name=name)
-    diag = jax.device_get(_diagnostics(config)(res.z[:, :-1], batch))
-    res = jax.device_get(res)
+    # In the solver's blocks too: the smoke run shares the program, and it is kept.
+    diag = sharding.map_in_chunks(
+        _diagnostics(config),
+        (res.z[:, :-1], batch),
+        CHUNK_SIZE,
+        name=f"solve.diagnostics({config!r})",
+    )
     out = []
     for i in range(len(problems)):
         d = jax.tree_util.tree_map(lambda x, i=i: x[i], diag)
@@ -263,4 +268,4 @@ def _diagnostics(config: DiscreteConfig):
             "min_power_w": jnp.min(traj.torque_nm * traj.state[..., 1]),
         }
 
-    return jax.jit(jax.vmap(one))
+    return jax.jit(jax.vmap(lambda solution: one(*solution)))
