@@ -203,17 +203,26 @@ def test_precompile_examples_have_the_signature_of_the_stages_blocks(monkeypatch
     from jaxswing import assist, reoptimise
     from jaxswing.leg import calibrate
 
+    precompiled = [
+        assist._solver_and_example(assist.DEFAULT_SUBSTEPS, assist.nlp.SolverOptions()),
+        reoptimise._solver_and_example(reoptimise.DEFAULT_SUBSTEPS),
+    ]
+    solvers = [fn for fn, *_ in precompiled]
     calls = []
 
     class Called(Exception):
         pass
 
+    real = sharding.map_in_chunks
+
     def record(fn, tree, chunk_size, mesh=None, name=None):
+        if not any(fn is s for s in solvers):  # the stages' other block programs (the scale)
+            return real(fn, tree, chunk_size, mesh, name)
         block = sharding.chunk_blocks(tree, chunk_size)[0][0]
         calls.append((fn, precompile._signature(block), name))
         raise Called
 
-    batch, _ = calibrate([0.8, 1.2])  # before the patch: calibration maps over blocks too
+    batch, _ = calibrate([0.8, 1.2])
     monkeypatch.setattr(sharding, "map_in_chunks", record)
     models = [jax.tree.map(lambda x, i=i: x[i], batch) for i in range(2)]
     with pytest.raises(Called):
@@ -223,10 +232,6 @@ def test_precompile_examples_have_the_signature_of_the_stages_blocks(monkeypatch
         reoptimise.reoptimise(
             models, ["rms", "dismm"], [start, start], [False, True], 0.995, [1, 2]
         )
-    precompiled = [
-        assist._solver_and_example(assist.DEFAULT_SUBSTEPS, assist.nlp.SolverOptions()),
-        reoptimise._solver_and_example(reoptimise.DEFAULT_SUBSTEPS),
-    ]
     for (fn, signature, name), (fn_pre, example, chunk_size, name_pre) in zip(
         calls, precompiled, strict=True
     ):
