@@ -1,8 +1,8 @@
 """Figures for people: torque against angle, as in the paper's Figs. 4–9, and Table 1's map.
 
 Each figure function draws and writes one PNG from plain arrays. [`draw_later`][] queues
-one for the figure thread, so that a sweep's solvers run while its figures are drawn (about
-1 s of Python each on a 2-core machine, 20 s a default run); [`wait`][] collects them. The
+one for the figure thread, so that a sweep's solvers run while its figures are drawn (0.6–1 s
+of Python each on a 2-core machine, 20 of them in a default run); [`wait`][] collects them. The
 figures are `matplotlib.figure.Figure`s, never pyplot's global state, so that a thread may
 draw them.
 """
