@@ -59,7 +59,13 @@ def _population_rms(substeps):
         return family_terms(model, onehot_f, params, substeps)[2]
 
     inner = jax.vmap(rms, in_axes=(None, 0, 0))  # over profiles
-    return jax.jit(jax.vmap(inner))  # over subjects (the profiles repeated per subject)
+    # Over subjects (the profiles repeated per subject).
+    return jax.jit(jax.vmap(lambda rows: inner(*rows)))
+
+
+# Subjects per device and block (`sharding.map_in_chunks`): the nominal subject and the default
+# 100 perturbed ones in one block over two devices; a smoke run's 21 run on the same program.
+CHUNK_SIZE = (N_SUBJECTS + 2) // 2
 
 
 def population_rms_bio_torque(subjects, families, params_vecs, substeps=DEFAULT_SUBSTEPS):
@@ -73,7 +79,12 @@ def population_rms_bio_torque(subjects, families, params_vecs, substeps=DEFAULT_
     stacked = [jnp.stack([lay[i] for lay in layouts]) for i in range(len(layouts[0]))]
     n = jax.tree.leaves(subjects)[0].shape[0]
     per_subject = jax.tree.map(lambda x: jnp.broadcast_to(x, (n, *x.shape)), (onehots, stacked))
-    return np.asarray(sharding.shard_map_batch(_population_rms(substeps), subjects, *per_subject))
+    return sharding.map_in_chunks(
+        _population_rms(substeps),
+        (subjects, *per_subject),
+        CHUNK_SIZE,
+        name=f"validate.population_rms({substeps})",
+    )
 
 
 def paired_significance(assisted, unassisted):
