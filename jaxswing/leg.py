@@ -801,8 +801,8 @@ class CalibrationReport(NamedTuple):
     """Timing, end state and RMS τ_b of the unassisted swing with the calibrated gains."""
 
 
-# Models per device and block (`sharding.map_in_chunks`): the default four frequencies in one
-# block over two devices, and a smoke run's two on the same program.
+# Models per device and block at least (`sharding.map_in_chunks`): the default four frequencies
+# in one block over two devices, and a smoke run's two on the same program.
 CALIBRATION_CHUNK = 2
 
 
@@ -833,9 +833,11 @@ def calibrate(
     moving backwards before T), and weak RMS-tracking, effort and gain-prior terms that pick
     one member of the one-parameter family of gains meeting the end state. The residuals are
     computed with the forward bumper out of reach (see `_calibration_residuals`); the report
-    is of the swing on the full model. All frequencies (and models) are solved in one jitted,
-    vmapped call: about 12 s to compile, then 0.6 s for the four default frequencies on a
-    2-core CPU.
+    is of the swing on the full model. All frequencies (and models) are solved in one block
+    per device of one compiled, vmapped program (`sharding.map_in_chunks`, at least
+    `CALIBRATION_CHUNK` per device, so that the default run's four frequencies and a smoke
+    run's two share it): about 13 s to compile, then 2 s for the four default frequencies
+    on a slow 2-core CPU.
 
     **Arguments:**
 
@@ -864,10 +866,12 @@ def calibrate(
     batch = dataclasses.replace(
         batch, controller=dataclasses.replace(batch.controller, swing_time_s=times)
     )
+    # One block per device however large the batch (a population of subjects, say).
+    per_device = max(CALIBRATION_CHUNK, -(-shape[0] // sharding.batch_mesh().size))
     calibrated, cost, grad, swing = sharding.map_in_chunks(
         _batch_calibrator(substeps, iterations),
         batch,
-        CALIBRATION_CHUNK,
+        per_device,
         name=f"leg.calibrate({substeps}, {iterations})",
     )
     c = calibrated.controller
