@@ -25,7 +25,9 @@ def bridge_run(log, *extra):
 @pytest.fixture(scope="module")
 def sim_log(tmp_path_factory):
     log = tmp_path_factory.mktemp("bridge") / "X.csv"
-    proc = bridge_run(log)
+    # SCHED_FIFO, as on the Pi: with normal scheduling, a busy 2-core machine started 10 % of
+    # the cycles over half a period late, which says nothing of the analysis under test.
+    proc = bridge_run(log, "--realtime")
     assert proc.returncode == 0, proc.stderr
     stats = dict(re.findall(r"(\w+)=([\d.]+)", proc.stderr.split("stats:")[1].splitlines()[0]))
     return log, stats
