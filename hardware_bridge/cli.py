@@ -151,6 +151,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="run the simulated motor in its own thread (default: answer each "
         "frame synchronously, deterministic timing)",
     )
+    run.add_argument(
+        "--sim-clock",
+        choices=("wall", "simulated"),
+        default="wall",
+        help="--sim on real time (default) or on simulated time: reproducible to the cycle "
+        "and as fast as the loop computes",
+    )
     run.add_argument("--sim-report", metavar="FILE", help="write what the simulated motor saw")
     return parser
 
@@ -264,6 +271,11 @@ def cmd_run(args) -> int:
             raise BadInputError("--sim-fault", "only with --sim")
         if args.sim and args.encoder != "motor":
             raise BadInputError("--encoder", "--sim simulates the motor's own encoder only")
+        if args.sim_clock == "simulated" and (not args.sim or args.sim_threaded):
+            raise BadInputError(
+                "--sim-clock",
+                "simulated time needs --sim with the synchronous motor (no --sim-threaded)",
+            )
     except BadInputError as exc:
         return _bad_input(exc)
 
@@ -279,6 +291,12 @@ def cmd_run(args) -> int:
     settings = LoopSettings(
         rate_hz=args.rate, duration_s=args.duration, velocity_cutoff_hz=args.velocity_cutoff_hz
     )
+
+    # Simulated time reaches every part that reads a clock or waits: motor, bus, leg and loop.
+    clock, sleep = time.monotonic, time.sleep
+    if args.sim_clock == "simulated":
+        clock = sim_mod.SimulatedClock()
+        sleep = clock.sleep
 
     log_path = args.log or time.strftime("bridge_%Y%m%d-%H%M%S.csv")
     log = None
@@ -313,11 +331,12 @@ def cmd_run(args) -> int:
                 plant,
                 faults=faults,
                 on_estop=on_estop,
+                clock=clock,
                 threaded=args.sim_threaded,
             ).start()
             send_fail = next((f.at_s for f in faults if f.kind == "send-failure"), None)
             bus = sim_mod.SimBus(
-                can.Bus(interface="virtual", channel=channel), sim_motor, send_fail
+                can.Bus(interface="virtual", channel=channel), sim_motor, send_fail, clock
             )
         else:
             try:
@@ -329,7 +348,9 @@ def cmd_run(args) -> int:
                     "--interface/--channel",
                     f"cannot open {args.interface} bus {args.channel!r}: {exc}",
                 )
-        motor = Ak70Motor(bus, args.motor_id, motor_config, send_timeout_s=0.5 / args.rate)
+        motor = Ak70Motor(
+            bus, args.motor_id, motor_config, clock, send_timeout_s=0.5 / args.rate, sleep=sleep
+        )
         angle_source = _angle_source(args, motor, motor_config)
         try:
             log = CycleLog(log_path)
@@ -379,6 +400,8 @@ def cmd_run(args) -> int:
             estop,
             stop,
             direction=motor_config.direction,
+            clock=clock,
+            sleep=sleep,
         )
         problems = motor.disable()
         motor = None

@@ -38,11 +38,13 @@ class Ak70Motor:
         config: MotorConfig,
         clock=time.monotonic,
         send_timeout_s: float = 0.001,
+        sleep=time.sleep,
     ):
         self.bus = bus
         self.motor_id = int(motor_id)
         self.config = config
         self.clock = clock
+        self.sleep = sleep
         self.send_timeout_s = send_timeout_s
         self.latest: ak70.Ak70Reply | None = None
         self.latest_t_s: float = -float("inf")
@@ -122,7 +124,7 @@ class Ak70Motor:
         deadline = self.clock() + timeout_s
         while self.replies == replies_before and self.clock() < deadline and not should_abort():
             self.poll()
-            time.sleep(0.0005)
+            self.sleep(0.0005)
         if self.replies == replies_before:
             try:
                 self.send_exit()
@@ -149,7 +151,7 @@ class Ak70Motor:
                 sent_zero += 1
             except Exception as exc:  # noqa: BLE001 - shutdown must try every step
                 problems.append(f"zero-torque frame not sent: {exc}")
-                time.sleep(0.001)
+                self.sleep(0.001)
         exit_sent = False
         for _ in range(3):
             try:
@@ -158,7 +160,7 @@ class Ak70Motor:
                 break
             except Exception as exc:  # noqa: BLE001
                 problems.append(f"exit-motor-mode frame not sent: {exc}")
-                time.sleep(0.001)
+                self.sleep(0.001)
         if not exit_sent:
             problems.append(
                 "EXIT MOTOR MODE WAS NEVER SENT: the motor may still hold its last "

@@ -20,6 +20,11 @@ Fault injection, `--sim-fault KIND@SECONDS` (seconds after enter-motor-mode):
 - `encoder-jump`: the reported angle jumps by +20°;
 - `send-failure`: one `send` of the bridge's bus raises `can.CanOperationError` (like ENOBUFS);
 - `estop`: the emergency stop fires (SIGUSR1 to this process, the real signal path).
+
+Clock, `--sim-clock`: `wall` (default) runs at the set rate in real time, as on the Pi;
+`simulated` runs the same loop on `SimulatedClock`, where time moves only by the loop's waits and
+a fixed cost per clock read. Such a run is reproducible to the cycle whatever the host's load, and
+takes only the loop's computing time (a minute of leg in a few seconds).
 """
 
 from __future__ import annotations
@@ -359,6 +364,26 @@ class SimulatedAk70:
             can.Message(arbitration_id=self.reply_arbitration_id, data=data, is_extended_id=False)
         )
         self.report["replies_sent"] += 1
+
+
+class SimulatedClock:
+    """Time for `--sim-clock simulated`: a callable like `time.monotonic`, with its own `sleep`.
+
+    Each read costs `read_cost_s`, so a loop that polls the clock (the loop's final busy-wait
+    before a tick, a reply deadline) always moves on; `sleep` advances time at once.
+    """
+
+    def __init__(self, read_cost_s: float = 1e-6):
+        self.read_cost_s = read_cost_s
+        self.t_s = 0.0
+
+    def __call__(self) -> float:
+        self.t_s += self.read_cost_s
+        return self.t_s
+
+    def sleep(self, seconds: float) -> None:
+        if seconds > 0.0:
+            self.t_s += seconds
 
 
 class SimBus:

@@ -250,12 +250,13 @@ save(fig, "bridge_check.png")
 #
 # `hardware_bridge run --sim` plays the profile on a simulated AK70-10 and leg (virtual CAN)
 # for two seconds at 500 Hz and logs every cycle. The torque is commanded only in FORWARD,
-# as the profile's torque at the measured angle (clamped, rate limited).
+# as the profile's torque at the measured angle (clamped, rate limited). `--sim-clock simulated`
+# runs it on simulated time: the same cycles whatever else the computer is doing.
 
 # %%
 log_path = OUT / "sim_run.csv"
 command = [sys.executable, "-m", "hardware_bridge", "run", str(profile_path), "--sim"]
-command += ["--duration", "2", "--log", str(log_path)]
+command += ["--sim-clock", "simulated", "--duration", "2", "--log", str(log_path)]
 run = subprocess.run(command, capture_output=True, text=True, check=True)
 print(next(line for line in run.stderr.splitlines() if "stats:" in line))
 

@@ -17,17 +17,17 @@ PROFILE = ROOT / "hardware_bridge" / "examples" / "RMS_90.json"
 
 
 def bridge_run(log, *extra):
+    # Simulated time: the log's content is then the bridge's doing alone, cycle for cycle,
+    # whatever else the host is running (the loop's real-time rate is test_sim_runs' concern).
     cmd = [sys.executable, "-m", "hardware_bridge", "run", str(PROFILE), "--sim"]
-    cmd += ["--duration", "2", "--log", str(log), *extra]
+    cmd += ["--sim-clock", "simulated", "--duration", "2", "--log", str(log), *extra]
     return subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=120)
 
 
 @pytest.fixture(scope="module")
 def sim_log(tmp_path_factory):
     log = tmp_path_factory.mktemp("bridge") / "X.csv"
-    # SCHED_FIFO, as on the Pi: with normal scheduling, a busy 2-core machine started 10 % of
-    # the cycles over half a period late, which says nothing of the analysis under test.
-    proc = bridge_run(log, "--realtime")
+    proc = bridge_run(log)
     assert proc.returncode == 0, proc.stderr
     stats = dict(re.findall(r"(\w+)=([\d.]+)", proc.stderr.split("stats:")[1].splitlines()[0]))
     return log, stats
@@ -37,16 +37,16 @@ def test_timing_summary_is_sane_and_agrees_with_the_loop(sim_log):
     log, stats = sim_log
     timing = bridge_log.cycle_timing(bridge_log.load_log(log))
     assert timing["nominal_rate_hz"] == 500.0
-    assert timing["cycles"] == int(stats["cycles"])
+    assert timing["cycles"] == int(stats["cycles"]) == 1000
     assert 1.9 < timing["duration_s"] <= 2.0
-    assert timing["period_ms"]["median"] == pytest.approx(2.0, abs=0.05)
-    assert timing["period_ms"]["min"] <= timing["period_ms"]["median"] <= timing["period_ms"]["max"]
-    assert 0 <= timing["jitter_ms"] < 2.0
-    # The replay of the loop's bookkeeping gives the loop's own counts (±1 at a boundary).
-    assert abs(timing["overruns"] - int(stats["overruns"])) <= 1
-    assert abs(timing["missed_ticks"] - int(stats["missed_ticks"])) <= 1
-    assert timing["cycles"] + timing["missed_ticks"] == pytest.approx(1000, abs=2)
-    assert timing["on_time_fraction"] > 0.9
+    # On simulated time each cycle starts a few microseconds after its tick.
+    for key in ("min", "median", "max"):
+        assert timing["period_ms"][key] == pytest.approx(2.0, abs=0.01)
+    assert 0 <= timing["jitter_ms"] < 0.01
+    # The replay of the loop's bookkeeping gives the loop's own counts.
+    assert timing["overruns"] == int(stats["overruns"]) == 0
+    assert timing["missed_ticks"] == int(stats["missed_ticks"]) == 0
+    assert timing["on_time_fraction"] == 1.0
 
 
 def test_forward_torque_follows_the_profile_curve(sim_log):

@@ -118,6 +118,8 @@ def test_bad_profile_exit_2_one_line_naming_the_field(
         (["--unknown-option"], "unrecognized"),
         (["--motor-config", "/nonexistent/motor.json"], "file"),
         (["--encoder", "magic"], "--encoder"),
+        (["--sim-clock", "fast"], "--sim-clock"),
+        (["--sim-clock", "simulated", "--sim-threaded"], "--sim-clock"),
     ],
 )
 def test_bad_options_exit_2_one_line(args, field, tmp_path, capsys):
@@ -160,6 +162,13 @@ def test_real_process_bad_input_is_one_line(args):
     proc = run_bridge(*args)
     assert proc.returncode == 2
     one_line(proc.stderr)
+
+
+def test_simulated_clock_needs_the_simulated_motor(tmp_path, capsys):
+    log = tmp_path / "l.csv"
+    assert main(["run", str(DISMM), "--sim-clock", "simulated", "--log", str(log)]) == 2
+    assert "--sim-clock" in one_line(capsys.readouterr().err)
+    assert not log.exists()
 
 
 def test_no_log_file_is_written_on_bad_input(tmp_path, capsys):

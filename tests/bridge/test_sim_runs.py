@@ -19,6 +19,9 @@ from hardware_bridge.sim import FAULT_KINDS
 ZERO_CODE = ak70.float_to_uint(0.0, default_motor_config().limits.torque_nm, ak70.TORQUE_BITS)
 PERIOD_S = 1.0 / 500.0
 FAULT_AT_S = 0.4  # mid forward swing of DISMM-PW_80: the profile asks for about 2.6 N*m
+# Runs that test what the bridge does, not how it keeps time, use simulated time: on a loaded
+# host a real-time run can stall for 30 ms, and the watchdog rightly trips.
+SIMULATED = ("--sim-clock", "simulated")
 
 
 def check_shutdown(report: dict) -> None:
@@ -45,6 +48,7 @@ def test_injected_fault_trips(kind, tmp_path):
         f"{kind}@{FAULT_AT_S}",
         "--sim-report",
         rep,
+        *SIMULATED,
     )
     assert proc.returncode == 3, proc.stderr
     assert f"SAFETY TRIP: {kind}:" in proc.stderr
@@ -70,7 +74,7 @@ def test_injected_fault_trips(kind, tmp_path):
         # time to become detectable: the stale-reply watchdog; the drift reaching the window edge
         detection = {"reply-timeout": 0.03, "angle-out-of-range": 0.05}.get(kind, 0.0)
         delay = report["first_zero_torque_after_fault_t_s"] - fired
-        assert delay <= detection + 2 * PERIOD_S + 0.01, delay  # one cycle (+ scheduling slack)
+        assert delay <= detection + 2 * PERIOD_S, delay  # within one cycle of detectable
 
 
 def test_end_to_end_rate_and_curve(tmp_path):
@@ -126,8 +130,10 @@ def test_end_to_end_rate_and_curve(tmp_path):
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_signal_mid_run_stops_cleanly(sig, tmp_path):
     log, rep = tmp_path / "log.csv", tmp_path / "sim.json"
+    # 10 simulated minutes: the signal comes long before the end
+    args = ("run", DISMM, "--sim", "--duration", "600", "--log", log, "--sim-report", rep)
     proc = subprocess.Popen(
-        bridge_cmd("run", DISMM, "--sim", "--duration", "20", "--log", log, "--sim-report", rep),
+        bridge_cmd(*args, *SIMULATED),
         cwd=REPO,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
@@ -156,6 +162,26 @@ def test_signal_mid_run_stops_cleanly(sig, tmp_path):
     check_shutdown(json.loads(rep.read_text()))
 
 
+def test_simulated_time_is_reproducible_to_the_cycle(tmp_path):
+    logs = []
+    for name in ("a", "b"):
+        log = tmp_path / f"{name}.csv"
+        proc = run_bridge(
+            "run", DISMM, "--sim", "--duration", "2", "--log", log,
+            "--sim-fault", "encoder-jump@1.5", *SIMULATED,
+        )  # fmt: skip
+        assert proc.returncode == 3, proc.stderr
+        assert "overruns=0 missed_ticks=0" in proc.stderr
+        logs.append(log.read_text())
+    assert logs[0] == logs[1]
+    rows = read_log(tmp_path / "a.csv")
+    t = np.array([float(r["t_s"]) for r in rows])
+    assert np.allclose(np.diff(t), PERIOD_S, atol=1e-5)  # every tick, none late
+    # the jumped angle arrives with the reply to the next command: the trip is one cycle later
+    assert rows[-1]["fault"].startswith("encoder-jump:")
+    assert 1.5 < t[-1] <= 1.5 + 2 * PERIOD_S
+
+
 def test_threaded_simulated_motor(tmp_path):
     log, rep = tmp_path / "log.csv", tmp_path / "sim.json"
     proc = run_bridge(
@@ -163,6 +189,10 @@ def test_threaded_simulated_motor(tmp_path):
         DISMM,
         "--sim",
         "--sim-threaded",
+        # real time with a second thread: the watchdog's bound is widened so that a host stall
+        # of 30 ms does not end this test of the threaded motor's replies
+        "--reply-timeout-ms",
+        "200",
         "--duration",
         "1",
         "--log",
