@@ -34,7 +34,9 @@ from . import precompile as ahead_of_time
 from .families import forward_gate
 from .leg import (
     DEFAULT_SUBSTEPS,
+    FIELD_CURVATURE,
     OMEGA,
+    STATE_NAMES,
     MuscleLeg,
     bio_torque,
     bio_torque_of,
@@ -133,6 +135,8 @@ def shooting_problem(
         affine_constraints=True,
         knot_objective=lambda z, p: _motor_term(z, p) / p.scale,
         stage_objective=stage_objective,
+        # w = (state, τ): the gate τ·gate(ω) adds the pair (ω, τ); (ω, ω) is the leg's already
+        field_curvature=(*FIELD_CURVATURE, (OMEGA, len(STATE_NAMES))),
     )
 
 

@@ -126,6 +126,7 @@ __all__ = [
     "ACT_RF",
     "DEFAULT_SUBSTEPS",
     "ERROR_INTEGRAL",
+    "FIELD_CURVATURE",
     "LCE_BF",
     "LCE_RF",
     "OMEGA",
@@ -167,6 +168,20 @@ THETA, OMEGA, ACT_RF, ACT_BF, LCE_RF, LCE_BF, ERROR_INTEGRAL = range(len(STATE_N
 
 DEFAULT_SUBSTEPS = 40
 """RK4 steps per knot interval (see the module docstring's measurements)."""
+
+_CONTROLLED = (THETA, OMEGA, ERROR_INTEGRAL)  # the PID output u is linear in these
+FIELD_CURVATURE = (
+    # u enters the stimulations through the smooth split and clip; the bumpers and sin θ act
+    # on (θ, ω) too
+    *((i, j) for i in _CONTROLLED for j in _CONTROLLED),
+    # each muscle's fibre velocity is nonlinear in its own (θ, a, l_CE), its tendon force in
+    # its own (θ, l_CE); the muscles share only θ
+    *((i, j) for act, lce in ((ACT_RF, LCE_RF), (ACT_BF, LCE_BF)) for i in (THETA, act, lce)
+      for j in (THETA, act, lce)),
+)  # fmt: skip
+"""The pairs of state entries in which `leg_vector_field` is curved (`nlp.ShootingProblem`'s
+`field_curvature`): everywhere else its second derivatives are zero, whatever the state; the
+motor torque enters linearly. Checked against `jax.hessian` in `tests/test_leg.py`."""
 
 
 # --------------------------------------------------------------------------------------------

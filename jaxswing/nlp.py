@@ -58,6 +58,7 @@ from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .simulate import RK4_A, RK4_B, rk4_stages, rk4_steps
 
@@ -191,6 +192,13 @@ class ShootingProblem:
     not have, e.g. duplicated interval end points, with `solve`'s `ineq_active`). The solver
     keeps their Jacobian factored through the intervals (`_Rows`), which for a few hundred
     path rows is much cheaper than the dense rows the same constraints would be in `outputs`.
+
+    Optionally, `field_curvature` lists the pairs (i, j) of w = (x, v_k) in which the field
+    can have second derivatives (∂²f/∂w_i∂w_j ≠ 0 for some row of f; either order, the
+    diagonal included): a structural pattern, which must hold everywhere (test it against
+    `jax.hessian` of the field). The Hessian then takes the curvature of μ·f at every stage
+    point from one Hessian-vector product per colour of the pattern (`curvature_colouring`)
+    instead of one per direction of w; for a muscle leg, 3 instead of 8.
     """
 
     vector_field: Callable
@@ -203,6 +211,7 @@ class ShootingProblem:
     knot_objective: Callable | None = None
     stage_objective: Callable | None = None
     path_constraints: Callable | None = None
+    field_curvature: tuple[tuple[int, int], ...] | None = None
 
     def interval(self, x, v_k, k, params):
         """The states (S+1, n_x) of interval k from x under inputs v_k."""
@@ -769,14 +778,25 @@ class _Shooting:
         project = n < nx + nv
         inputs = jnp.eye(nv, nx + nv, nx, dtype=z.dtype)  # ∂v_k/∂ξ_k
 
+        colouring = None
+        if self.p.field_curvature is not None:
+            seeds, rows, cols, mask = curvature_colouring(self.p.field_curvature, nx + nv)
+            # Colour by colour only where that is fewer products than the directions.
+            if seeds.shape[1] < (n if project else nx + nv):
+                colouring = jnp.asarray(seeds, z.dtype), rows, cols, jnp.asarray(mask, z.dtype)
+
         def node_curvature(v_k, sens_k, y, t, s, mu, y_sens):
             tangents = jnp.concatenate([y_sens, inputs])  # ∂(y, v_k)/∂ξ_k
             if project:
                 tangents = tangents @ sens_k
             grad = jax.grad(lambda w: mu @ self._field_at(w[nx:], w[:nx], t, s))
             w = jnp.concatenate([y, v_k])
-            hv = jax.vmap(lambda d: jax.jvp(grad, (w,), (d,))[1], in_axes=1, out_axes=1)(tangents)
-            return tangents.T @ hv
+            hvp = jax.vmap(lambda d: jax.jvp(grad, (w,), (d,))[1], in_axes=1, out_axes=1)
+            if colouring is None:
+                return tangents.T @ hvp(tangents)
+            seeds, rows, cols, mask = colouring
+            h_w = hvp(seeds)[rows, cols] * mask  # ∇²_w(μ·f), (n_x + n_v)²
+            return tangents.T @ h_w @ tangents
 
         per_node = _at_nodes(node_curvature, (v, sens), y, t, s, mu, y_sens)
         curvature = jnp.sum(per_node, axis=(1, 2))
@@ -804,6 +824,47 @@ class _Shooting:
         else:
             h_dyn = jnp.einsum("kbn,kbc,kcm->nm", sens, curvature, sens)
         return h_out + 0.5 * (h_dyn + h_dyn.T)
+
+
+def curvature_colouring(pairs, m):
+    """Seeds and recovery of a symmetric (m, m) matrix H with the nonzero `pairs` from H·D.
+
+    Columns that share a colour are summed into one seed column of D (m, c); entry H[i, j] is
+    then read off (H·D)[i, colour(j)] where no other column of j's colour has a nonzero in row
+    i, or else, by symmetry, off (H·D)[j, colour(i)]. A greedy colouring, most-connected
+    columns first, under exactly that condition (a symmetric "star"-like colouring, as in
+    Gebremedhin, Manne & Pothen, SIAM Review 2005).
+
+    **Returns:** `(seeds, rows, cols, mask)` as numpy arrays: H = (H·D)[rows, cols] · mask.
+    """
+    pattern = np.zeros((m, m), bool)
+    for i, j in pairs:
+        pattern[i, j] = pattern[j, i] = True
+    colour = np.full(m, -1)
+
+    def source(i, j):  # where H[i, j] is read, if anywhere
+        for row, col in ((i, j), (j, i)):
+            mates = (colour == colour[col]) & (np.arange(m) != col)
+            if not np.any(pattern[row] & mates):
+                return row, colour[col]
+        return None
+
+    def recoverable():
+        done = colour >= 0
+        return all(
+            source(i, j) is not None for i, j in zip(*np.nonzero(pattern)) if done[i] and done[j]
+        )
+
+    for j in sorted(range(m), key=lambda j: -pattern[j].sum()):
+        colour[j] = 0
+        while not recoverable():
+            colour[j] += 1
+    seeds = np.zeros((m, colour.max() + 1))
+    seeds[np.arange(m), colour] = 1.0
+    rows, cols = np.zeros((m, m), int), np.zeros((m, m), int)
+    for i, j in zip(*np.nonzero(pattern)):
+        rows[i, j], cols[i, j] = source(i, j)
+    return seeds, rows, cols, pattern.astype(float)
 
 
 def _at_nodes(fn, per_interval, *nodes):

@@ -156,6 +156,8 @@ def shooting_problem(config: DiscreteConfig = DiscreteConfig()) -> nlp.ShootingP
         knot_objective=knot_objective,
         stage_objective=stage_objective,
         path_constraints=path_constraints,
+        # w = (θ, ω, v): only gravity's sin θ is curved, and nothing in the small-angle model
+        field_curvature=() if config.linearised else ((0, 0),),
     )
 
 

@@ -353,3 +353,30 @@ def test_muscle_states_are_consistent(tracking):
     assert jnp.all((ms.activation > 0.0) & (ms.activation < 1.0))
     assert jnp.all((ms.stimulation >= 0.01 - 1e-12) & (ms.stimulation <= 1.0 + 1e-12))
     np.testing.assert_allclose(ms.fiber_length_norm * jnp.array([0.08, 0.10]), ms.fiber_length_m)
+
+
+def test_field_curvature_pattern_is_the_fields_own():
+    # Second derivatives of every row of the field in w = (state, τ) at states spread over the
+    # bumpers, the forward gate and far from the muscles' equilibria: zero off the declared
+    # pairs, and each declared pair curved somewhere (the pattern is not just dense).
+    from jaxswing.assist import assisted_vector_field, shooting_problem
+
+    model = L.muscle_leg(1.0)
+    rng = np.random.default_rng(0)
+    n = 300
+    lo = [-0.6, -6.0, 0.0, 0.0, 0.04, 0.04, -0.5, -10.0]
+    hi = [0.8, 6.0, 1.0, 1.0, 0.13, 0.13, 0.5, 10.0]
+    w = rng.uniform(lo, hi, size=(n, 8))
+    w[::3, L.OMEGA] = rng.uniform(0.0, 0.2, size=w[::3].shape[0])  # the gate's ramp
+    t = rng.uniform(0.0, model.controller.swing_time_s, size=n)
+
+    def field(t, w):
+        return assisted_vector_field(t, w[:7], w[7], model)
+
+    hess = np.asarray(jax.jit(jax.vmap(jax.hessian(field, argnums=1)))(t, w))  # (n, 7, 8, 8)
+    assert np.all(np.isfinite(hess))
+    declared = np.zeros((8, 8), bool)
+    for i, j in shooting_problem().field_curvature:
+        declared[i, j] = declared[j, i] = True
+    curved = np.any(hess != 0.0, axis=(0, 1))
+    assert np.array_equal(curved, declared), np.argwhere(curved != declared)

@@ -238,3 +238,30 @@ def test_factored_path_rows_act_as_their_dense_rows():
     np.testing.assert_array_equal(
         rows.mask(jnp.asarray(active)).to_dense(), np.where(active[:, None], dense, 0.0)
     )
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_curvature_colouring_recovers_every_entry(seed):
+    rng = np.random.default_rng(seed)
+    m = int(rng.integers(1, 12))
+    pairs = [(i, j) for i in range(m) for j in range(i, m) if rng.random() < 0.3]
+    seeds, rows, cols, mask = nlp.curvature_colouring(pairs, m)
+    assert seeds.shape[1] <= m and np.all(seeds.sum(axis=1) == 1)
+    h = rng.normal(size=(m, m)) * mask
+    h = h + h.T
+    np.testing.assert_array_equal((h @ seeds)[rows, cols] * mask, h)
+
+
+def test_an_arrow_pattern_takes_two_colours_not_one_per_column():
+    # One variable coupled to all, the others only to themselves: a diagonal plus one full
+    # row and column (as θ in the muscle leg), recovered through symmetry.
+    m = 9
+    pairs = [(0, j) for j in range(m)] + [(j, j) for j in range(m)]
+    assert nlp.curvature_colouring(pairs, m)[0].shape[1] == 2
+
+
+def test_muscle_leg_curvature_takes_three_products():
+    from jaxswing.assist import shooting_problem
+
+    seeds = nlp.curvature_colouring(shooting_problem().field_curvature, 8)[0]
+    assert seeds.shape[1] == 3  # instead of one per direction of (state, τ): 8
