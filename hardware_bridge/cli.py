@@ -288,15 +288,18 @@ def cmd_run(args) -> int:
         reply_timeout_s=args.reply_timeout_ms / 1e3,
         temperature_limit_c=motor_config.temperature_limit_c,
     )
-    settings = LoopSettings(
-        rate_hz=args.rate, duration_s=args.duration, velocity_cutoff_hz=args.velocity_cutoff_hz
-    )
-
     # Simulated time reaches every part that reads a clock or waits: motor, bus, leg and loop.
-    clock, sleep = time.monotonic, time.sleep
+    # Its sleep ends exactly on time, so the loop's busy-wait before a tick would only cost.
+    clock, sleep, spin_s = time.monotonic, time.sleep, LoopSettings.spin_s
     if args.sim_clock == "simulated":
         clock = sim_mod.SimulatedClock()
-        sleep = clock.sleep
+        sleep, spin_s = clock.sleep, 0.0
+    settings = LoopSettings(
+        rate_hz=args.rate,
+        duration_s=args.duration,
+        velocity_cutoff_hz=args.velocity_cutoff_hz,
+        spin_s=spin_s,
+    )
 
     log_path = args.log or time.strftime("bridge_%Y%m%d-%H%M%S.csv")
     log = None

@@ -24,7 +24,7 @@ Fault injection, `--sim-fault KIND@SECONDS` (seconds after enter-motor-mode):
 Clock, `--sim-clock`: `wall` (default) runs at the set rate in real time, as on the Pi;
 `simulated` runs the same loop on `SimulatedClock`, where time moves only by the loop's waits and
 a fixed cost per clock read. Such a run is reproducible to the cycle whatever the host's load, and
-takes only the loop's computing time (on a 2-core x86_64, 20 s of leg in about 6 s).
+takes only the loop's computing time (on a 2-core x86_64, 20 s of leg in about 3 s).
 """
 
 from __future__ import annotations
