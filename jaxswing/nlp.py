@@ -963,7 +963,9 @@ def _is_positive_definite(a):
         col = jnp.where(idx > k, a[:, k], 0.0) / jnp.sqrt(jnp.where(d > 0, d, 1.0))
         return a - jnp.outer(col, col), ok
 
-    _, ok = jax.lax.fori_loop(0, n, step, (a, jnp.asarray(True)), unroll=True)
+    # Rolled: unrolled, its n steps were about a tenth of eq. 3's kernels (compile time) and
+    # saved no measurable run time.
+    _, ok = jax.lax.fori_loop(0, n, step, (a, jnp.asarray(True)))
     return ok
 
 
