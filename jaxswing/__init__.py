@@ -1,11 +1,16 @@
 """jaxswing: differentiable design of hip-exoskeleton swing-assistance torque profiles.
 
 Importing jaxswing turns on float64 in JAX: the swing constraints are met to 1e-10 and
-compared with an independent solver to 1e-9, which float32 cannot resolve.
+compared with an independent solver to 1e-9, which float32 cannot resolve. It also adds
+XLA's fast-compile settings for the CPU to `XLA_FLAGS` (`jaxswing.xla_flags`), which take
+effect if JAX has not run anything yet.
 """
 
 import jax
 
+from . import xla_flags
+
+xla_flags.prefer_fast_compile()
 jax.config.update("jax_enable_x64", True)
 
 __version__ = "0.1.0"

@@ -1,0 +1,77 @@
+"""XLA settings for the CPU that shorten compiles and leave the programs as fast.
+
+A sweep's first run waits mostly on XLA compiling its solver programs. On the CPU, two
+settings cut that by a third with no measurable change in run time (README, "Benchmark"):
+
+- `--xla_cpu_use_fusion_emitters=false`: each fused kernel is emitted straight as LLVM IR
+  instead of through XLA's MLIR fusion emitters, which cost most for many small kernels;
+- `--xla_backend_optimization_level=1`: LLVM's lighter optimisation pipeline; the kernels are
+  small scalar loops that level 3's passes barely improve.
+
+[`prefer_fast_compile`][] adds them to `XLA_FLAGS` before JAX first runs anything (importing
+jaxswing does it). A flag the user already sets in `XLA_FLAGS` is theirs and stays as it is.
+"""
+
+from __future__ import annotations
+
+import importlib.metadata
+import importlib.util
+import os
+import pkgutil
+from collections.abc import MutableMapping
+
+# XLA aborts the process on a flag it does not know: only jaxlib releases checked to have
+# both get them (0.6.0 is the first with the fusion-emitter flag).
+JAXLIB_RANGE = ((0, 6), (0, 11))
+CPU_FLAGS = {"--xla_cpu_use_fusion_emitters": "false"}
+# Applies to every backend, so only where JAX can run on nothing but the CPU.
+CPU_ONLY_FLAGS = {"--xla_backend_optimization_level": "1"}
+
+
+def prefer_fast_compile(environ: MutableMapping[str, str] | None = None) -> list[str]:
+    """Add the fast-compile flags to `environ["XLA_FLAGS"]` (default `os.environ`), except
+    those it already names, on a jaxlib known to accept them. XLA reads `XLA_FLAGS` once, when
+    JAX first runs something: later calls change nothing in this process.
+
+    **Returns:** the flags added.
+    """
+    environ = os.environ if environ is None else environ
+    if not _jaxlib_in_range():
+        return []
+    flags = dict(CPU_FLAGS)
+    if _cpu_only(environ):
+        flags.update(CPU_ONLY_FLAGS)
+    current = environ.get("XLA_FLAGS", "").split()
+    named = {f.split("=", 1)[0] for f in current}
+    added = [f"{k}={v}" for k, v in flags.items() if k not in named]
+    if added:
+        environ["XLA_FLAGS"] = " ".join(current + added)
+    return added
+
+
+def _jaxlib_in_range() -> bool:
+    try:
+        version = importlib.metadata.version("jaxlib")
+        release = tuple(int(part) for part in version.split(".")[:2])
+    except (importlib.metadata.PackageNotFoundError, ValueError):
+        return False
+    low, high = JAXLIB_RANGE
+    return low <= release < high
+
+
+def _cpu_only(environ) -> bool:
+    """Whether JAX will find no accelerator: `JAX_PLATFORMS` names only the CPU, or none of
+    the places JAX discovers plugins from (entry points, `jax_plugins.*` modules, libtpu)
+    holds one."""
+    platforms = environ.get("JAX_PLATFORMS", "").replace(" ", "")
+    if platforms:
+        return platforms == "cpu"
+    if importlib.metadata.entry_points(group="jax_plugins"):
+        return False
+    if importlib.util.find_spec("libtpu") is not None:
+        return False
+    try:
+        import jax_plugins
+    except ImportError:
+        return True
+    return not any(pkgutil.iter_modules(jax_plugins.__path__))

@@ -1,0 +1,64 @@
+import importlib.metadata
+import os
+import subprocess
+import sys
+
+from jaxswing import xla_flags
+
+BOTH = ["--xla_cpu_use_fusion_emitters=false", "--xla_backend_optimization_level=1"]
+
+
+def test_adds_both_flags_on_a_cpu_only_jax():
+    env = {"JAX_PLATFORMS": "cpu", "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
+    assert xla_flags.prefer_fast_compile(env) == BOTH
+    assert env["XLA_FLAGS"].split() == ["--xla_force_host_platform_device_count=2", *BOTH]
+    assert xla_flags.prefer_fast_compile(env) == []  # a second call adds nothing
+    assert env["XLA_FLAGS"].split() == ["--xla_force_host_platform_device_count=2", *BOTH]
+
+
+def test_a_flag_the_user_sets_is_kept():
+    env = {"JAX_PLATFORMS": "cpu", "XLA_FLAGS": "--xla_cpu_use_fusion_emitters=true"}
+    assert xla_flags.prefer_fast_compile(env) == ["--xla_backend_optimization_level=1"]
+    assert env["XLA_FLAGS"].split() == [
+        "--xla_cpu_use_fusion_emitters=true",
+        "--xla_backend_optimization_level=1",
+    ]
+
+
+def test_an_accelerator_keeps_its_optimisation_level():
+    for platforms in ("cuda", "cuda,cpu", "tpu"):
+        env = {"JAX_PLATFORMS": platforms}
+        assert xla_flags.prefer_fast_compile(env) == ["--xla_cpu_use_fusion_emitters=false"]
+
+
+def test_an_installed_accelerator_plugin_counts_as_an_accelerator(monkeypatch):
+    monkeypatch.setattr(importlib.metadata, "entry_points", lambda group: ["jax_cuda12_plugin"])
+    assert not xla_flags._cpu_only({})
+    assert xla_flags._cpu_only({"JAX_PLATFORMS": "cpu"})
+
+
+def test_an_unchecked_jaxlib_gets_no_flags(monkeypatch):
+    # XLA aborts on a flag it does not know, so an unchecked release must get none.
+    for version in ("0.5.3", "0.11.0", "1.0", "dev"):
+        monkeypatch.setattr(importlib.metadata, "version", lambda _, v=version: v)
+        env = {"JAX_PLATFORMS": "cpu"}
+        assert xla_flags.prefer_fast_compile(env) == []
+        assert "XLA_FLAGS" not in env
+
+
+def test_importing_jaxswing_sets_them_and_xla_accepts_them():
+    # An unknown flag would abort this process at its first computation.
+    code = (
+        "import os, jaxswing, jax.numpy as jnp;"
+        "print(float(jnp.sin(jnp.asarray(1.0)) + 1));"
+        "print(os.environ['XLA_FLAGS'])"
+    )
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    env["JAX_PLATFORMS"] = "cpu"
+    out = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120
+    )
+    assert out.returncode == 0, out.stderr
+    value, flags = out.stdout.splitlines()
+    assert abs(float(value) - 1.8414709848078965) < 1e-15
+    assert flags.split() == BOTH
