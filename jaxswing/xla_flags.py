@@ -31,11 +31,16 @@ CPU_ONLY_FLAGS = {"--xla_backend_optimization_level": "1"}
 def prefer_fast_compile(environ: MutableMapping[str, str] | None = None) -> list[str]:
     """Add the fast-compile flags to `environ["XLA_FLAGS"]` (default `os.environ`), except
     those it already names, on a jaxlib known to accept them. XLA reads `XLA_FLAGS` once, when
-    JAX first runs something: later calls change nothing in this process.
+    JAX first runs something, so once JAX has run, `os.environ` is left as it is.
 
     **Returns:** the flags added.
     """
-    environ = os.environ if environ is None else environ
+    if environ is None:
+        if _jax_has_run():
+            # Too late for this process; the compile processes it starts (`precompile`) must
+            # still compile as it does, or their cached programs would not be its own.
+            return []
+        environ = os.environ
     if not _jaxlib_in_range():
         return []
     flags = dict(CPU_FLAGS)
@@ -47,6 +52,15 @@ def prefer_fast_compile(environ: MutableMapping[str, str] | None = None) -> list
     if added:
         environ["XLA_FLAGS"] = " ".join(current + added)
     return added
+
+
+def _jax_has_run() -> bool:
+    try:
+        from jax._src import xla_bridge
+    except ImportError:
+        return False
+    is_initialised = getattr(xla_bridge, "backends_are_initialized", None)
+    return bool(is_initialised and is_initialised())
 
 
 def _jaxlib_in_range() -> bool:

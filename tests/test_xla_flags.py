@@ -62,3 +62,18 @@ def test_importing_jaxswing_sets_them_and_xla_accepts_them():
     value, flags = out.stdout.splitlines()
     assert abs(float(value) - 1.8414709848078965) < 1e-15
     assert flags.split() == BOTH
+
+
+def test_once_jax_has_run_the_environment_is_left_alone():
+    # The process would not use them, and its compile processes must compile as it does.
+    code = (
+        "import os, jax.numpy as jnp; jnp.ones(2).block_until_ready();"
+        "import jaxswing; print(os.environ.get('XLA_FLAGS', '<unset>'))"
+    )
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    env["JAX_PLATFORMS"] = "cpu"
+    out = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120
+    )
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "<unset>"
