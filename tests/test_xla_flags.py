@@ -46,6 +46,14 @@ def test_an_unchecked_jaxlib_gets_no_flags(monkeypatch):
         assert "XLA_FLAGS" not in env
 
 
+def _run_without_xla_flags(code):
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    env["JAX_PLATFORMS"] = "cpu"
+    return subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120
+    )
+
+
 def test_importing_jaxswing_sets_them_and_xla_accepts_them():
     # An unknown flag would abort this process at its first computation.
     code = (
@@ -53,11 +61,7 @@ def test_importing_jaxswing_sets_them_and_xla_accepts_them():
         "print(float(jnp.sin(jnp.asarray(1.0)) + 1));"
         "print(os.environ['XLA_FLAGS'])"
     )
-    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
-    env["JAX_PLATFORMS"] = "cpu"
-    out = subprocess.run(
-        [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120
-    )
+    out = _run_without_xla_flags(code)
     assert out.returncode == 0, out.stderr
     value, flags = out.stdout.splitlines()
     assert abs(float(value) - 1.8414709848078965) < 1e-15
@@ -70,10 +74,6 @@ def test_once_jax_has_run_the_environment_is_left_alone():
         "import os, jax.numpy as jnp; jnp.ones(2).block_until_ready();"
         "import jaxswing; print(os.environ.get('XLA_FLAGS', '<unset>'))"
     )
-    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
-    env["JAX_PLATFORMS"] = "cpu"
-    out = subprocess.run(
-        [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120
-    )
+    out = _run_without_xla_flags(code)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "<unset>"
