@@ -140,29 +140,32 @@ def shooting_problem(
     )
 
 
-# Problems per device per compiled call (`sharding.map_in_chunks`): a block iterates only until
-# its own slowest member has converged (eq. 3 takes 7-17 iterations across weights and work
-# modes), and every batch size runs the same compiled program.
-CHUNK_SIZE = 4
+# Problems per device per compiled call (`sharding.map_in_chunks`), solved by
+# `nlp.solve_batch` each for its own iterations (eq. 3 takes 7-17 across weights and work
+# modes). Every batch size runs the same compiled program; the padding is not solved.
+CHUNK_SIZE = 24
 
 
 @functools.cache
 def batch_solver(
     substeps: int = DEFAULT_SUBSTEPS, n_knots: int = N_KNOTS, options=nlp.SolverOptions()
 ):
-    """A jitted, vmapped eq. 3 solver over a batch of `Eq3Problem`s."""
+    """A jitted eq. 3 solver for a block `(problems, queued)`: `Eq3Problem`s (leading axis)
+    and which of them to solve (`nlp.solve_batch`)."""
     problem = shooting_problem(substeps, n_knots)
 
-    def one(p):
-        z0 = jnp.full(n_knots, 0.5)  # strictly inside τ ≥ 0, small enough to keep the swing
-        return nlp.solve(problem, z0, p, options)
+    def solver(block):
+        p, queued = block
+        # strictly inside τ ≥ 0, small enough to keep the swing
+        z0 = jnp.full((queued.shape[0], n_knots), 0.5)
+        return nlp.solve_batch(problem, z0, p, options, queued=queued)
 
-    return jax.jit(jax.vmap(one))
+    return jax.jit(solver)
 
 
 def precompile(substeps: int = DEFAULT_SUBSTEPS, options=nlp.SolverOptions()):
     """Start compiling `solve_eq3`'s solver in another process (`precompile.start`)."""
-    return ahead_of_time.start(_solver_and_example, substeps, options)
+    return ahead_of_time.start(_solver_and_example, substeps, options, padding_mask=True)
 
 
 def _solver(substeps, options):
@@ -255,7 +258,7 @@ def solve_eq3(
         scale=scale,
     )
     solver, chunk_size, name = _solver(substeps, options)
-    res = sharding.map_in_chunks(solver, problems, chunk_size, name=name)
+    res = sharding.map_in_chunks(solver, problems, chunk_size, name=name, padding_mask=True)
     diag = sharding.map_in_chunks(
         _diagnostics(substeps),
         (batch_models, res.z),

@@ -47,8 +47,8 @@ correction is computed only when a Cholesky factorisation shows that the shift m
 needed (for a whole batch: if any member needs it). The small dense linear algebra (LU
 with partial pivoting, Householder null space, Cholesky test, Sturm bisection) is plain
 JAX: jaxlib 0.10's batched CPU LAPACK kernels can deadlock XLA's thread pool when several
-run at once (one per device under sharding). [`solve_batch`][] runs a large batch in chunks,
-each iterating only until its own slowest member has converged.
+run at once (one per device under sharding). [`solve_batch`][] runs a batch a few problems at a
+time (on a CPU one), each lane taking the next problem as soon as its own has stopped.
 """
 
 from __future__ import annotations
@@ -265,7 +265,18 @@ def solve(
 
     **Returns:** an `NLPResult`.
     """
+    init, body, result = _machine(problem, params, z0, options, ineq_active)
+    return result(jax.lax.while_loop(lambda st: ~st[_STOP], body, init(z0)))
+
+
+_STOP = 8  # where a solver state holds "this problem has stopped"
+
+
+def _machine(problem, params, z_like, options, ineq_active):
+    """`solve`'s pieces for one problem: `init(z0)` (the state at a start point), `body`
+    (one pass of the loop) and `result(state)` (its `NLPResult`). `z_like` has z's shape."""
     o = options
+    z0 = z_like
     n = z0.shape[0]
     ev = (
         _Shooting(problem, params, z0)
@@ -454,39 +465,58 @@ def solve(
         )
         return z, s, y, lam, mu, nu, it + jnp.where(stop, 0, 1), done, stop, d, pay, rho
 
-    values0, pay0 = ev.values(z0)
-    s0 = jnp.maximum(mask_h(split(values0)[2]), 1e-2)
-    dtype = z0.dtype
-    # The derivatives' slot holds those of the last point (the result's); zeros before the first.
-    d0 = jax.tree.map(
-        lambda a: jnp.zeros(a.shape, a.dtype), jax.eval_shape(lambda: derivatives(z0, pay0)[0])
-    )
-    state = (
-        z0,
-        s0,
-        jnp.zeros(m_eq, dtype),
-        jnp.where(active, o.mu_initial / s0, 0.0) if ineq_active is not None else o.mu_initial / s0,
-        jnp.asarray(o.mu_initial, dtype),
-        jnp.asarray(1.0, dtype),
-        jnp.asarray(0),
-        jnp.asarray(False),
-        jnp.asarray(False),
-        d0,
-        pay0,
-        jnp.asarray(0.0, dtype),
-    )
-    z, _, y, lam, _, _, it, done, _, d, _, _ = jax.lax.while_loop(lambda st: ~st[8], body, state)
-    f, c, h, grad, jc, jh = d
-    return NLPResult(
-        z=z,
-        objective=f,
-        eq_multipliers=y,
-        ineq_multipliers=lam,
-        iterations=it,
-        max_violation=jnp.maximum(_amax(c), jnp.max(-h, initial=0.0)),
-        dual_infeasibility=jnp.max(jnp.abs(grad - jc.T @ y - jh.rmatvec(lam))),
-        converged=done,
-    )
+    def init(z0):
+        values0, pay0 = ev.values(z0)
+        s0 = jnp.maximum(mask_h(split(values0)[2]), 1e-2)
+        dtype = z0.dtype
+        # The derivatives' slot holds those of the last point (the result's); zeros before
+        # the first.
+        d0 = jax.tree.map(
+            lambda a: jnp.zeros(a.shape, a.dtype), jax.eval_shape(lambda: derivatives(z0, pay0)[0])
+        )
+        lam0 = o.mu_initial / s0
+        return (
+            z0,
+            s0,
+            jnp.zeros(m_eq, dtype),
+            jnp.where(active, lam0, 0.0) if ineq_active is not None else lam0,
+            jnp.asarray(o.mu_initial, dtype),
+            jnp.asarray(1.0, dtype),
+            jnp.asarray(0),
+            jnp.asarray(False),
+            jnp.asarray(False),
+            d0,
+            pay0,
+            jnp.asarray(0.0, dtype),
+        )
+
+    def result(state):
+        z, _, y, lam, _, _, it, done, _, d, _, _ = state
+        f, c, h, grad, jc, jh = d
+        return NLPResult(
+            z=z,
+            objective=f,
+            eq_multipliers=y,
+            ineq_multipliers=lam,
+            iterations=it,
+            max_violation=jnp.maximum(_amax(c), jnp.max(-h, initial=0.0)),
+            dual_infeasibility=jnp.max(jnp.abs(grad - jc.T @ y - jh.rmatvec(lam))),
+            converged=done,
+        )
+
+    return init, body, result
+
+
+def default_lanes() -> int:
+    """How many problems [`solve_batch`][] iterates at once by default on this backend.
+
+    On a CPU, one: a `vmap`ped pass costs each lane about as much as a lone problem's (its
+    loops run to the slowest lane's count, its conditionals take both branches), so lanes
+    only add idling. Measured on one core (2026-12-18), 64 pendulum problems took 0.53 s at
+    1 lane, 0.83 s at 4, 1.6 s at 16 and 5.8 s at 64; 24 eq. 3 problems 5.7 s at 1, 6.7 s at 4.
+    An accelerator needs width to be busy: 32 there, a guess no run here has measured.
+    """
+    return 1 if jax.default_backend() == "cpu" else 32
 
 
 def solve_batch(
@@ -494,40 +524,77 @@ def solve_batch(
     z0,
     params,
     options: SolverOptions = SolverOptions(),
-    chunk_size: int = 32,
+    lanes: int | None = None,
+    queued=None,
     ineq_active=None,
 ) -> NLPResult:
-    """`solve` over the leading axis of `z0` and `params`: vmapped in chunks, one after another.
+    """`solve` over the leading axis of `z0`, `params` (and `ineq_active`), `lanes`
+    problems at a time: as soon as a lane's problem stops, the lane takes the next one.
 
-    Equal to `jax.vmap(solve)` problem by problem, and faster on large batches: a vmapped
-    batch iterates until its slowest member has converged, and its per-iteration arrays (the
-    states' sensitivities, n × N × (S+1) × n_x per problem) outgrow the caches. A chunk
-    iterates only until *its* slowest member is done. The batch is padded to a multiple of
-    the chunk (repeating its last problem) and the padding dropped from the result.
-    `chunk_size=0` (or ≥ the batch) is one plain vmap. Use it under `jax.jit`.
+    A `vmap`ped `solve` iterates until its slowest member has converged, the others idle
+    meanwhile; eq. 3's 7-17 iterations in blocks of 4 made a sweep compute 624
+    problem-iterations for 531. Here only the queue's tail idles. Each problem's iterates
+    are those of `solve`: a lane runs that problem's own loop pass by pass, and a stopped
+    problem's state is left as it stopped. Use it under `jax.jit` (one program for the
+    batch's length).
+
+    **Arguments:** as for `solve`, with a leading axis of length q, and
+    - `lanes`: how many problems iterate at once (a `vmap` of that width; None:
+      [`default_lanes`][]). With one, the problems are solved one after another;
+    - `queued`: optional (q,) booleans; rows marked False (a block's padding) are not solved:
+      their result is the start point with `iterations=0` and `converged=False`.
+
+    **Returns:** an `NLPResult` with the leading axis q, in the rows' order.
     """
-    batch = z0.shape[0]
-    if ineq_active is None:
-        ineq_active = jnp.ones((batch, 0), bool)  # a placeholder that means "all active"
+    q = z0.shape[0]
+    lanes = max(1, min(default_lanes() if lanes is None else lanes, q))
+    masked = ineq_active is not None
+    acts = jnp.asarray(ineq_active, bool) if masked else jnp.ones((q, 0), bool)
+    queued = jnp.ones(q, bool) if queued is None else jnp.asarray(queued, bool)
 
-    def one(z, p, act):
-        return jax.vmap(lambda z, p, a: solve(problem, z, p, options, a if a.shape[0] else None))(
-            z, p, act
+    def machine(p, act, z):
+        return _machine(problem, p, z, options, act if masked else None)
+
+    def started(z, p, act, wanted):
+        state = machine(p, act, z)[0](z)
+        return (*state[:_STOP], state[_STOP] | ~wanted, *state[_STOP + 1 :])
+
+    if lanes == 1:
+
+        def one(row):
+            z, p, act, wanted = row
+            _, body, result = machine(p, act, z)
+            state = started(z, p, act, wanted)
+            return result(jax.lax.while_loop(lambda st: ~st[_STOP], body, state))
+
+        return jax.lax.map(one, (z0, params, acts, queued))
+
+    states = jax.vmap(started)(z0, params, acts, queued)
+
+    def rows(tree, index):
+        return jax.tree.map(lambda x: x[index], tree)
+
+    def advance(carry):
+        states, lane_rows, next_row = carry
+        current = rows(states, lane_rows)
+        passed = jax.vmap(lambda st, p, a: machine(p, a, st[0])[1](st))(
+            current, rows(params, lane_rows), acts[lane_rows]
         )
+        idle = current[_STOP]  # a lane whose problem had stopped (the queue's tail)
 
-    if chunk_size <= 0 or chunk_size >= batch:
-        return one(z0, params, ineq_active)
-    n_chunks = -(-batch // chunk_size)
-    pad = n_chunks * chunk_size - batch
+        def keep(new, old):
+            return jnp.where(idle.reshape(idle.shape + (1,) * (new.ndim - 1)), old, new)
 
-    def chunked(x):
-        x = jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)]) if pad else x
-        return x.reshape(n_chunks, chunk_size, *x.shape[1:])
+        passed = jax.tree.map(keep, passed, current)
+        states = jax.tree.map(lambda x, v: x.at[lane_rows].set(v), states, passed)
+        free = passed[_STOP]
+        row = next_row + jnp.cumsum(free) - 1
+        refill = free & (row < q)
+        return states, jnp.where(refill, row, lane_rows), next_row + jnp.sum(refill)
 
-    xs = jax.tree.map(chunked, (z0, params, ineq_active))
-    _, out = jax.lax.scan(lambda _, x: (None, one(*x)), None, xs)
-    # Explicit sizes: a problem without equality constraints has (chunk, 0) multipliers.
-    return jax.tree.map(lambda y: y.reshape(n_chunks * chunk_size, *y.shape[2:])[:batch], out)
+    start = (states, jnp.arange(lanes), jnp.asarray(lanes))
+    states, _, _ = jax.lax.while_loop(lambda c: ~jnp.all(c[0][_STOP]), advance, start)
+    return jax.vmap(lambda st, p, a: machine(p, a, st[0])[2](st))(states, params, acts)
 
 
 class _BlackBox:

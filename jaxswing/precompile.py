@@ -19,8 +19,9 @@ import jax
 from . import programs, sharding
 
 
-def start(target: Callable, *args):
-    """Start compiling `sharding.map_in_chunks(fn, ·, chunk_size, name=name)`'s program.
+def start(target: Callable, *args, padding_mask: bool = False):
+    """Start compiling `sharding.map_in_chunks(fn, ·, chunk_size, name=name,
+    padding_mask=padding_mask)`'s program.
 
     `target(*args)` returns `(fn, example, chunk_size, name)`: `map_in_chunks`'s arguments,
     with `example` for the batch (values do not matter; its blocks have the real ones'
@@ -42,7 +43,7 @@ def start(target: Callable, *args):
     """
     fn, example, chunk_size, name = target(*args)
     mesh = sharding.batch_mesh()
-    block = sharding.chunk_blocks(example, chunk_size, mesh)[0][0]
+    block = sharding.chunk_blocks(example, chunk_size, mesh, padding_mask)[0][0]
     key = (fn, mesh, _signature(block))
     if key in _STARTED or (name is not None and programs.is_stored(name, block)):
         return _STARTED.get(key)
@@ -57,6 +58,7 @@ def start(target: Callable, *args):
         job = {
             "target": f"{target.__module__}:{target.__qualname__}",
             "args": args,
+            "padding_mask": padding_mask,
             "config": {k: getattr(jax.config, k) for k in _CONFIG_SHARED},
             "programs": str(programs.folder()),
             "device_count": jax.device_count(),

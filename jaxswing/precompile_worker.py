@@ -30,7 +30,7 @@ def main(job_path):
     module, qualname = job["target"].split(":")
     fn, example, chunk_size, name = getattr(importlib.import_module(module), qualname)(*job["args"])
     mesh = sharding.batch_mesh()
-    block = sharding.chunk_blocks(example, chunk_size, mesh)[0][0]
+    block = sharding.chunk_blocks(example, chunk_size, mesh, job["padding_mask"])[0][0]
     sharding.program(fn, mesh, name, block).lower(block).compile()
 
 

@@ -215,20 +215,27 @@ def shooting_problem(substeps: int = DEFAULT_SUBSTEPS) -> nlp.ShootingProblem:
 REOPT_OPTIONS = nlp.SolverOptions(max_iterations=80)
 
 
-# Problems per device per compiled call (`sharding.map_in_chunks`): a block iterates only until
-# its own slowest member has converged (7-20 iterations across families).
-CHUNK_SIZE = 4
+# Problems per device per compiled call (`sharding.map_in_chunks`), solved by
+# `nlp.solve_batch` each for its own iterations (7-20 across families). The padding is not
+# solved.
+CHUNK_SIZE = 12
 
 
 @functools.cache
 def batch_solver(substeps: int = DEFAULT_SUBSTEPS, options=REOPT_OPTIONS):
+    """A jitted solver for a block `(problems, queued)` of `FamilyProblem`s."""
     problem = shooting_problem(substeps)
-    return jax.jit(jax.vmap(lambda p: nlp.solve(problem, p.z0, p, options)))
+
+    def solver(block):
+        p, queued = block
+        return nlp.solve_batch(problem, p.z0, p, options, queued=queued)
+
+    return jax.jit(solver)
 
 
 def precompile(substeps: int = DEFAULT_SUBSTEPS):
     """Start compiling `reoptimise`'s solver in another process (`precompile.start`)."""
-    return ahead_of_time.start(_solver_and_example, substeps)
+    return ahead_of_time.start(_solver_and_example, substeps, padding_mask=True)
 
 
 def _solver(substeps):
@@ -304,7 +311,9 @@ def reoptimise(models, families, start_params, positive_work, w, scales, substep
         ),
     )
     solver, chunk_size, name = _solver(substeps)
-    res = jax.device_get(sharding.map_in_chunks(solver, problems, chunk_size, name=name))
+    res = jax.device_get(
+        sharding.map_in_chunks(solver, problems, chunk_size, name=name, padding_mask=True)
+    )
     out = []
     for i, family in enumerate(families):
         vec = np.asarray(_params(jnp.asarray(res.z[i]))[FAMILIES.index(family)])

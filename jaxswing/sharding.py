@@ -150,42 +150,60 @@ def shard_map_batch(fn: Callable, *batches, mesh: Mesh | None = None):
     return unpad_batch(out, n)
 
 
-def chunk_blocks(tree, chunk_size: int, mesh: Mesh | None = None):
+def chunk_blocks(tree, chunk_size: int, mesh: Mesh | None = None, padding_mask: bool = False):
     """Split a batch into blocks of `chunk_size` rows per device, the last padded (repeating
-    the batch's last row), each laid over the mesh ([`shard_batch`][]).
+    the batch's last row), each laid over the mesh ([`shard_batch`][]). A block deals its
+    rows to the devices in turn: neighbouring rows (a sweep's similar problems, or a small
+    batch before its padding) go to different devices, which then finish at about the same
+    time. With `padding_mask`, each block is `(rows, real)`, `real` a boolean per row, False
+    on the padding.
 
-    **Returns:** `(blocks, n)`, n the original batch size.
+    **Returns:** `(blocks, positions)`: `positions[i]` is where row i of the batch is in the
+    blocks' outputs joined ([`join_blocks`][]).
     """
     mesh = batch_mesh() if mesh is None else mesh
+    padded, n = pad_batch(tree, chunk_size * mesh.size)
+    # order[k]: the batch row at place k, device d's j-th row of block b at place
+    # (b, d, j) being row (b, j, d).
+    order = np.arange(batch_size(padded)).reshape(-1, chunk_size, mesh.size)
+    order = order.transpose(0, 2, 1).ravel()
+    padded = jax.tree.map(lambda x: x[order], padded)
+    if padding_mask:
+        padded = (padded, order < n)
     rows = chunk_size * mesh.size
-    padded, n = pad_batch(tree, rows)
     blocks = [
         jax.tree.map(lambda x, i=i: x[i : i + rows], padded)
         for i in range(0, batch_size(padded), rows)
     ]
-    return [shard_batch(b, mesh)[0] if mesh.size > 1 else b for b in blocks], n
+    blocks = [shard_batch(b, mesh)[0] if mesh.size > 1 else b for b in blocks]
+    return blocks, np.argsort(order)[:n]
 
 
-def join_blocks(outs, n: int):
-    """The outputs of [`chunk_blocks`][]'s blocks joined along the batch axis, padding dropped
-    (numpy arrays)."""
-    return jax.tree.map(lambda *xs: np.concatenate([np.asarray(x) for x in xs])[:n], *outs)
+def join_blocks(outs, positions):
+    """The outputs of [`chunk_blocks`][]'s blocks joined along the batch axis, in the batch's
+    order, padding dropped (numpy arrays)."""
+    return jax.tree.map(lambda *xs: np.concatenate([np.asarray(x) for x in xs])[positions], *outs)
 
 
 def map_in_chunks(
-    fn: Callable, tree, chunk_size: int, mesh: Mesh | None = None, name: str | None = None
+    fn: Callable,
+    tree,
+    chunk_size: int,
+    mesh: Mesh | None = None,
+    name: str | None = None,
+    padding_mask: bool = False,
 ):
     """[`shard_map_batch`][] one block of `chunk_size` rows per device at a time.
 
     Every block has the same shape, so one compiled program serves every batch size (a
-    sweep, its smoke run and the tests share it through the compilation cache), and each
-    block iterates only until its own slowest problem has converged. The padding repeats
-    the last row and is dropped from the result. With a `name` for `fn`'s program (stable
-    across runs, see `programs.stored`), a later run reads the traced program back instead
-    of tracing it again.
+    sweep, its smoke run and the tests share it through the compilation cache). The padding repeats
+    the last row and is dropped from the result; with `padding_mask`, `fn` gets
+    `(rows, real)` and can leave the padding alone (`nlp.solve_batch`). With a `name` for
+    `fn`'s program (stable across runs, see `programs.stored`), a later run reads the traced
+    program back instead of tracing it again.
     """
     mesh = batch_mesh() if mesh is None else mesh
-    blocks, n = chunk_blocks(tree, chunk_size, mesh)
+    blocks, positions = chunk_blocks(tree, chunk_size, mesh, padding_mask)
     call = precompile.compiled(fn, mesh, blocks[0])
     if call is None:
         call = program(fn, mesh, name, blocks[0])
@@ -194,7 +212,7 @@ def map_in_chunks(
         from jax.experimental import multihost_utils
 
         outs = [multihost_utils.process_allgather(o, tiled=True) for o in outs]
-    return join_blocks(outs, n)
+    return join_blocks(outs, positions)
 
 
 def program(fn, mesh, name, block):

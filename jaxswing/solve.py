@@ -180,24 +180,27 @@ def initial_guess(problem: PendulumProblem, config: DiscreteConfig = DiscreteCon
     return jnp.concatenate([u, t[None]])
 
 
-# Problems per device per compiled call (`sharding.map_in_chunks`): a block iterates only until
-# its own slowest member has converged, and 16 problems' iterates stay in cache: on one device
-# of the 2-core CPU, batch 256 took 4.3 ms per problem in blocks of 16 against 7.8 ms in one
-# vmap (2026-12-14). Every batch size runs the same compiled program.
-CHUNK_SIZE = 16
+# Problems per device per compiled call (`sharding.map_in_chunks`), solved by
+# `nlp.solve_batch` each for its own iterations (general problems take 2-3, positive-work ones
+# up to 43). Every batch size runs the same compiled program; the padding is not solved.
+CHUNK_SIZE = 64
 
 
 @functools.cache
 def batch_solver(
     config: DiscreteConfig = DiscreteConfig(), options: nlp.SolverOptions = nlp.SolverOptions()
 ):
-    """A jitted solver for a batch of `PendulumProblem`s (leading axis on every leaf)."""
+    """A jitted solver for a block `(problems, queued)`: `PendulumProblem`s (leading axis on
+    every leaf) and which of them to solve (`nlp.solve_batch`)."""
     problem = shooting_problem(config)
 
-    def one(p):
-        return nlp.solve(problem, initial_guess(p, config), p, options, active_rows(p, config))
+    def solver(block):
+        p, queued = block
+        z0 = jax.vmap(lambda p: initial_guess(p, config))(p)
+        active = jax.vmap(lambda p: active_rows(p, config))(p)
+        return nlp.solve_batch(problem, z0, p, options, queued=queued, ineq_active=active)
 
-    return jax.jit(jax.vmap(one))
+    return jax.jit(solver)
 
 
 def active_rows(p: PendulumProblem, config: DiscreteConfig = DiscreteConfig()):
@@ -220,8 +223,8 @@ def stack_problems(problems):
 def solve_pendulum(
     problems, config: DiscreteConfig = DiscreteConfig(), options=nlp.SolverOptions()
 ):
-    """Solve a list of problems with one compiled, vmapped program (blocks of
-    `CHUNK_SIZE` per device, `sharding.map_in_chunks`).
+    """Solve a list of problems with one compiled program (blocks of `CHUNK_SIZE` per
+    device, `sharding.map_in_chunks`).
 
     **Returns:** a list of dicts with the knot torques, exact costs, end-state errors and the
     convergence report, one per problem, in order.
@@ -229,7 +232,9 @@ def solve_pendulum(
     batch = stack_problems(problems)
     # Named for `programs.stored`: a later run reads the traced program back.
     name = f"solve.batch_solver({config!r}, {options!r})"
-    res = sharding.map_in_chunks(batch_solver(config, options), batch, CHUNK_SIZE, name=name)
+    res = sharding.map_in_chunks(
+        batch_solver(config, options), batch, CHUNK_SIZE, name=name, padding_mask=True
+    )
     # In the solver's blocks too: the smoke run shares the program, and it is kept.
     diag = sharding.map_in_chunks(
         _diagnostics(config),

@@ -14,10 +14,11 @@ muscle leg) and the same constraint tolerance (1e-10) for every solver:
   frequency factors 0.8, 0.9, 1.1, 1.2 (repeated as needed), general and positive work.
 
 Solvers:
-- (a) **jaxswing**: the library's compiled, vmapped solver (`solve.batch_solver`,
-  `assist.batch_solver`) over blocks of `CHUNK_SIZE` problems per device, the CPU split into
-  one JAX device per core (`--cpu-devices`), as the sweep runs it; compile time reported
-  separately, solve time after warm-up.
+- (a) **jaxswing**: the library's compiled batch solver (`solve.batch_solver`,
+  `assist.batch_solver`) over blocks of `CHUNK_SIZE` problems per device, each problem
+  iterating only as long as it needs (`nlp.solve_batch`: on a CPU one after another, faster
+  there than a `vmap`), the CPU split into one JAX device per core (`--cpu-devices`), as the
+  sweep runs it; compile time reported separately, solve time after warm-up.
 - (b) **CasADi + IPOPT**, written the way an expert would: multiple shooting, the integrator
   interval one `casadi.Function` (SX, expanded) mapped over the knots, `expand=True`, the NLP
   built once and re-solved with new parameters. Pendulum: `tests/casadi_reference.py`
@@ -157,12 +158,12 @@ def compiled_batch_call(solver, batch, chunk_size):
     from jaxswing import sharding
 
     t0 = time.perf_counter()
-    blocks, n = sharding.chunk_blocks(batch, chunk_size)
+    blocks, positions = sharding.chunk_blocks(batch, chunk_size, padding_mask=True)
     fn = solver if jax.device_count() == 1 else sharding.sharded_function(solver)
     compiled = fn.lower(blocks[0]).compile()
 
     def call():
-        return sharding.join_blocks(jax.block_until_ready([compiled(b) for b in blocks]), n)
+        return sharding.join_blocks(jax.block_until_ready([compiled(b) for b in blocks]), positions)
 
     return time.perf_counter() - t0, call
 

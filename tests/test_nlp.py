@@ -13,6 +13,7 @@ from jaxswing.costs import COSTS
 from jaxswing.solve import (
     DiscreteConfig,
     _problem,
+    active_rows,
     batch_solver,
     initial_guess,
     pendulum_problem,
@@ -99,30 +100,45 @@ def test_shooting_solve_equals_black_box_solve():
         return nlp.solve(black_box, initial_guess(p, config), p)
 
     a = jax.device_get(jax.jit(jax.vmap(plain))(problems))
-    b = jax.device_get(batch_solver(config)(problems))
+    b = jax.device_get(batch_solver(config)((problems, jnp.ones(2, bool))))
     assert np.all(a.converged) and np.all(b.converged)
     np.testing.assert_allclose(b.z, a.z, rtol=1e-7, atol=1e-7)
     np.testing.assert_allclose(b.objective, a.objective, rtol=1e-9)
 
 
-def test_solve_batch_in_chunks_equals_one_vmap():
+@pytest.mark.parametrize("lanes", [1, 2])
+def test_solve_batch_equals_one_vmap(lanes):
+    """One problem after another (one lane), or lanes that take the next problem when theirs
+    stops, give each problem `solve`'s iterates; padding rows are not solved."""
     config = DiscreteConfig(substeps=6)
     cases = [
         ("rms", False, 0.8),
-        ("jerk", True, 1.0),
-        ("peak", True, 1.2),
-        ("rms", True, 0.9),
-        ("energy", False, 1.1),
+        ("rms", True, 0.8),
+        ("energy", True, 1.2),
+        ("peak", False, 1.0),
+        ("jerk", True, 0.9),
     ]
     problems = stack_problems([pendulum_problem(c, pw, k) for c, pw, k in cases])
     z0 = jax.vmap(lambda p: initial_guess(p, config))(problems)
+    active = jax.vmap(lambda p: active_rows(p, config))(problems)
     problem = shooting_problem(config)
-    whole = jax.jit(lambda z, p: nlp.solve_batch(problem, z, p, chunk_size=0))(z0, problems)
-    chunks = jax.jit(lambda z, p: nlp.solve_batch(problem, z, p, chunk_size=2))(z0, problems)
-    whole, chunks = jax.device_get((whole, chunks))
-    assert chunks.z.shape == whole.z.shape == (5, config.n_knots + 1)
-    np.testing.assert_array_equal(chunks.iterations, whole.iterations)
-    np.testing.assert_allclose(chunks.z, whole.z, rtol=0, atol=1e-12)
+    whole = jax.jit(jax.vmap(lambda z, p, a: nlp.solve(problem, z, p, ineq_active=a)))(
+        z0, problems, active
+    )
+    queued = jnp.asarray([True, True, True, False, True])
+    batch = jax.jit(
+        lambda z, p, a, q: nlp.solve_batch(problem, z, p, lanes=lanes, queued=q, ineq_active=a)
+    )(z0, problems, active, queued)
+    whole, batch = jax.device_get((whole, batch))
+    assert len(set(whole.iterations.tolist())) >= 3  # problems stop at different passes
+    real = np.asarray(queued)
+    assert batch.z.shape == whole.z.shape == (5, config.n_knots + 1)
+    np.testing.assert_array_equal(batch.iterations[real], whole.iterations[real])
+    np.testing.assert_array_equal(batch.converged[real], whole.converged[real])
+    np.testing.assert_allclose(batch.z[real], whole.z[real], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(batch.objective[real], whole.objective[real], rtol=1e-13)
+    assert batch.iterations[3] == 0 and not batch.converged[3]
+    np.testing.assert_array_equal(batch.z[3], np.asarray(z0)[3])
 
 
 def _projection_problem(z, a):
@@ -131,11 +147,12 @@ def _projection_problem(z, a):
     return f, jnp.zeros(0), jnp.stack([1.0 - z[0] - z[1]])
 
 
-def test_solve_batch_without_equality_constraints():
+@pytest.mark.parametrize("lanes", [1, 2])
+def test_solve_batch_without_equality_constraints(lanes):
     a = jnp.asarray([0.1, 0.2, 0.5, 1.0, 2.0])
     z0 = jnp.zeros((5, 2))
-    chunks = jax.jit(lambda z, a: nlp.solve_batch(_projection_problem, z, a, chunk_size=2))(z0, a)
-    whole = jax.jit(lambda z, a: nlp.solve_batch(_projection_problem, z, a, chunk_size=0))(z0, a)
+    chunks = jax.jit(lambda z, a: nlp.solve_batch(_projection_problem, z, a, lanes=lanes))(z0, a)
+    whole = jax.jit(jax.vmap(lambda z, a: nlp.solve(_projection_problem, z, a)))(z0, a)
     chunks, whole = jax.device_get((chunks, whole))
     assert chunks.eq_multipliers.shape == (5, 0)
     assert np.all(chunks.converged)

@@ -31,11 +31,11 @@ SCRIPT = textwrap.dedent(
              ("rms", True, 1.3)]
     batch = stack_problems([pendulum_problem(c, pw, k) for c, pw, k in cases])
     solver = batch_solver(DiscreteConfig(substeps=10))
-    plain = jax.device_get(solver(batch))
+    plain = jax.device_get(solver((batch, np.ones(5, bool))))
     laid_out, n = sharding.shard_batch(batch)
     devices = sorted({d.id for d in laid_out.task.swing_time_s.sharding.device_set})
     rows = [s.data.shape[0] for s in laid_out.task.swing_time_s.addressable_shards]
-    sharded = jax.device_get(sharding.shard_map_batch(solver, batch))
+    sharded = jax.device_get(sharding.shard_map_batch(solver, (batch, np.ones(5, bool))))
     out = {"devices": devices, "rows": rows, "n": n, "shape": list(np.shape(sharded.z))}
     for name in ("z", "objective", "eq_multipliers", "ineq_multipliers", "max_violation"):
         a, b = np.asarray(getattr(plain, name)), np.asarray(getattr(sharded, name))
@@ -44,18 +44,25 @@ SCRIPT = textwrap.dedent(
     out["converged_equal"] = bool(np.array_equal(plain.converged, sharded.converged))
     out["all_converged"] = bool(np.all(plain.converged))
     # Blocks of 2 rows per device (two calls of 4 rows, the second padded), as the library runs.
-    chunked = jax.device_get(sharding.map_in_chunks(solver, batch, 2))
+    chunked = jax.device_get(sharding.map_in_chunks(solver, batch, 2, padding_mask=True))
     out["chunked_z"] = float(np.max(np.abs(np.asarray(plain.z) - np.asarray(chunked.z))))
     out["chunked_iterations_equal"] = bool(
         np.array_equal(plain.iterations, chunked.iterations)
     )
+    # Each block deals its rows to the devices in turn; the join undoes it.
+    blocks, positions = sharding.chunk_blocks(np.arange(5.0), 2, padding_mask=True)
+    def per_device(x):
+        return [s.data.tolist() for s in sorted(x.addressable_shards, key=lambda s: s.device.id)]
+    out["dealt"] = [per_device(rows) for rows, _ in blocks]
+    out["dealt_real"] = [per_device(real) for _, real in blocks]
+    out["joined"] = sharding.join_blocks([rows for rows, _ in blocks], positions).tolist()
     # The same blocks through a program compiled in the background (jaxswing.precompile).
     import sys
     sys.path.insert(0, "tests")
     import test_sharding
     from jaxswing import precompile
-    precompile.start(test_sharding.pendulum_solver_and_example).result()
-    early = jax.device_get(sharding.map_in_chunks(solver, batch, 2))
+    precompile.start(test_sharding.pendulum_solver_and_example, padding_mask=True).result()
+    early = jax.device_get(sharding.map_in_chunks(solver, batch, 2, padding_mask=True))
     out["precompiled_z"] = float(np.max(np.abs(np.asarray(chunked.z) - np.asarray(early.z))))
     # The program kept traced between runs (jaxswing.programs), then read back as a new run.
     import tempfile
@@ -63,9 +70,12 @@ SCRIPT = textwrap.dedent(
     precompile._STARTED.clear()
     jax.config.update("jax_compilation_cache_dir", tempfile.mkdtemp())
     programs.enable(tempfile.mkdtemp())
-    stored = jax.device_get(sharding.map_in_chunks(solver, batch, 2, name="pendulum"))
+    def kept():
+        return sharding.map_in_chunks(solver, batch, 2, name="pendulum", padding_mask=True)
+
+    stored = jax.device_get(kept())
     programs._LOADED.clear()
-    again = jax.device_get(sharding.map_in_chunks(solver, batch, 2, name="pendulum"))
+    again = jax.device_get(kept())
     for name, res in (("stored_z", stored), ("read_back_z", again)):
         out[name] = float(np.max(np.abs(np.asarray(chunked.z) - np.asarray(res.z))))
     print(json.dumps(out))
@@ -91,6 +101,10 @@ def test_sharded_pendulum_batch_equals_unsharded_on_two_cpu_devices():
     for name in ("z", "objective", "eq_multipliers", "ineq_multipliers", "max_violation"):
         assert out[name] <= 1e-12, (name, out[name])
     assert out["chunked_z"] <= 1e-12 and out["chunked_iterations_equal"]
+    # Rows 0-3 in turn over the two devices, then row 4 and the padding (its repeats).
+    assert out["dealt"] == [[[0, 2], [1, 3]], [[4, 4], [4, 4]]]
+    assert out["dealt_real"] == [[[True, True], [True, True]], [[True, False], [False, False]]]
+    assert out["joined"] == [0, 1, 2, 3, 4]
     assert out["precompiled_z"] == 0.0
     assert out["stored_z"] == 0.0 and out["read_back_z"] == 0.0
 
@@ -203,11 +217,14 @@ def test_precompile_examples_have_the_signature_of_the_stages_blocks(monkeypatch
     from jaxswing import assist, reoptimise
     from jaxswing.leg import calibrate
 
-    precompiled = [
-        assist._solver_and_example(assist.DEFAULT_SUBSTEPS, assist.nlp.SolverOptions()),
-        reoptimise._solver_and_example(reoptimise.DEFAULT_SUBSTEPS),
-    ]
-    solvers = [fn for fn, *_ in precompiled]
+    started = []
+    monkeypatch.setattr(
+        precompile, "start", lambda target, *args, **kw: started.append((target, args, kw))
+    )
+    assist.precompile()
+    reoptimise.precompile()
+    precompiled = [(target(*args), kw.get("padding_mask", False)) for target, args, kw in started]
+    solvers = [fn for (fn, *_), _ in precompiled]
     calls = []
 
     class Called(Exception):
@@ -215,10 +232,10 @@ def test_precompile_examples_have_the_signature_of_the_stages_blocks(monkeypatch
 
     real = sharding.map_in_chunks
 
-    def record(fn, tree, chunk_size, mesh=None, name=None):
+    def record(fn, tree, chunk_size, mesh=None, name=None, padding_mask=False):
         if not any(fn is s for s in solvers):  # the stages' other block programs (the scale)
-            return real(fn, tree, chunk_size, mesh, name)
-        block = sharding.chunk_blocks(tree, chunk_size)[0][0]
+            return real(fn, tree, chunk_size, mesh, name, padding_mask)
+        block = sharding.chunk_blocks(tree, chunk_size, padding_mask=padding_mask)[0][0]
         calls.append((fn, precompile._signature(block), name))
         raise Called
 
@@ -232,11 +249,12 @@ def test_precompile_examples_have_the_signature_of_the_stages_blocks(monkeypatch
         reoptimise.reoptimise(
             models, ["rms", "dismm"], [start, start], [False, True], 0.995, [1, 2]
         )
-    for (fn, signature, name), (fn_pre, example, chunk_size, name_pre) in zip(
+    for (fn, signature, name), ((fn_pre, example, chunk_size, name_pre), mask) in zip(
         calls, precompiled, strict=True
     ):
         assert fn is fn_pre and name == name_pre
-        assert signature == precompile._signature(sharding.chunk_blocks(example, chunk_size)[0][0])
+        block = sharding.chunk_blocks(example, chunk_size, padding_mask=mask)[0][0]
+        assert signature == precompile._signature(block)
 
 
 def test_blocks_of_weakly_typed_inputs_have_the_plain_signature():
