@@ -514,7 +514,7 @@ def default_lanes() -> int:
     loops run to the slowest lane's count, its conditionals take both branches), so lanes
     only add idling. Measured on one core (2026-12-18), 64 pendulum problems took 0.53 s at
     1 lane, 0.83 s at 4, 1.6 s at 16 and 5.8 s at 64; 24 eq. 3 problems 5.7 s at 1, 6.7 s at 4.
-    An accelerator needs width to be busy: 32 there, a guess no run here has measured.
+    An accelerator needs width to be busy: 32 there (a width not yet measured on one).
     """
     return 1 if jax.default_backend() == "cpu" else 32
 
