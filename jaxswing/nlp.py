@@ -272,11 +272,11 @@ def solve(
 _STOP = 8  # where a solver state holds "this problem has stopped"
 
 
-def _machine(problem, params, z_like, options, ineq_active):
-    """`solve`'s pieces for one problem: `init(z0)` (the state at a start point), `body`
-    (one pass of the loop) and `result(state)` (its `NLPResult`). `z_like` has z's shape."""
+def _machine(problem, params, z0, options, ineq_active):
+    """`solve`'s pieces for one problem: `init(z0, stopped=False)` (the state at a start
+    point; a stopped one never iterates), `body` (one pass of the loop) and `result(state)`
+    (its `NLPResult`). Here `z0` only gives z's shape."""
     o = options
-    z0 = z_like
     n = z0.shape[0]
     ev = (
         _Shooting(problem, params, z0)
@@ -465,7 +465,7 @@ def _machine(problem, params, z_like, options, ineq_active):
         )
         return z, s, y, lam, mu, nu, it + jnp.where(stop, 0, 1), done, stop, d, pay, rho
 
-    def init(z0):
+    def init(z0, stopped=False):
         values0, pay0 = ev.values(z0)
         s0 = jnp.maximum(mask_h(split(values0)[2]), 1e-2)
         dtype = z0.dtype
@@ -484,7 +484,7 @@ def _machine(problem, params, z_like, options, ineq_active):
             jnp.asarray(1.0, dtype),
             jnp.asarray(0),
             jnp.asarray(False),
-            jnp.asarray(False),
+            jnp.asarray(stopped),
             d0,
             pay0,
             jnp.asarray(0.0, dtype),
@@ -555,21 +555,16 @@ def solve_batch(
     def machine(p, act, z):
         return _machine(problem, p, z, options, act if masked else None)
 
-    def started(z, p, act, wanted):
-        state = machine(p, act, z)[0](z)
-        return (*state[:_STOP], state[_STOP] | ~wanted, *state[_STOP + 1 :])
-
     if lanes == 1:
 
         def one(row):
             z, p, act, wanted = row
-            _, body, result = machine(p, act, z)
-            state = started(z, p, act, wanted)
-            return result(jax.lax.while_loop(lambda st: ~st[_STOP], body, state))
+            init, body, result = machine(p, act, z)
+            return result(jax.lax.while_loop(lambda st: ~st[_STOP], body, init(z, ~wanted)))
 
         return jax.lax.map(one, (z0, params, acts, queued))
 
-    states = jax.vmap(started)(z0, params, acts, queued)
+    states = jax.vmap(lambda z, p, a, w: machine(p, a, z)[0](z, ~w))(z0, params, acts, queued)
 
     def rows(tree, index):
         return jax.tree.map(lambda x: x[index], tree)

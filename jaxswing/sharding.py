@@ -162,7 +162,8 @@ def chunk_blocks(tree, chunk_size: int, mesh: Mesh | None = None, padding_mask: 
     blocks' outputs joined ([`join_blocks`][]).
     """
     mesh = batch_mesh() if mesh is None else mesh
-    padded, n = pad_batch(tree, chunk_size * mesh.size)
+    rows = chunk_size * mesh.size
+    padded, n = pad_batch(tree, rows)
     # order[k]: the batch row at place k, device d's j-th row of block b at place
     # (b, d, j) being row (b, j, d).
     order = np.arange(batch_size(padded)).reshape(-1, chunk_size, mesh.size)
@@ -170,7 +171,6 @@ def chunk_blocks(tree, chunk_size: int, mesh: Mesh | None = None, padding_mask: 
     padded = jax.tree.map(lambda x: x[order], padded)
     if padding_mask:
         padded = (padded, order < n)
-    rows = chunk_size * mesh.size
     blocks = [
         jax.tree.map(lambda x, i=i: x[i : i + rows], padded)
         for i in range(0, batch_size(padded), rows)
