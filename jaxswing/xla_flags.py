@@ -1,7 +1,7 @@
 """XLA settings for the CPU that shorten compiles and leave the programs as fast.
 
 A sweep's first run waits mostly on XLA compiling its solver programs. On the CPU, two
-settings cut that by a third with no measurable change in run time (README, "Benchmark"):
+settings cut that by a third with no measurable change in run time (README, "XLA options"):
 
 - `--xla_cpu_use_fusion_emitters=false`: each fused kernel is emitted straight as LLVM IR
   instead of through XLA's MLIR fusion emitters, which cost most for many small kernels;
