@@ -48,7 +48,7 @@ def cpu_devices_per_core(count: int = 0) -> int:
 
     One XLA CPU device parallelises only large operations across cores; the solvers' loops
     over small arrays mostly run on one, so a 2-core CPU solves a sweep's batches about 2x
-    faster as two devices (README, "Benchmark").
+    faster as two devices (README, "Large batches").
 
     **Returns:** the device count asked for.
     """
