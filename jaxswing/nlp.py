@@ -265,8 +265,13 @@ def solve(
 
     **Returns:** an `NLPResult`.
     """
+    return _solve_from(problem, z0, params, options, ineq_active)
+
+
+def _solve_from(problem, z0, params, options, ineq_active, stopped=False):
+    """`solve`, or for `stopped` the start point's result without iterating."""
     init, body, result = _machine(problem, params, z0, options, ineq_active)
-    return result(jax.lax.while_loop(lambda st: ~st[_STOP], body, init(z0)))
+    return result(jax.lax.while_loop(lambda st: ~st[_STOP], body, init(z0, stopped)))
 
 
 _STOP = 8  # where a solver state holds "this problem has stopped"
@@ -559,8 +564,7 @@ def solve_batch(
 
         def one(row):
             z, p, act, wanted = row
-            init, body, result = machine(p, act, z)
-            return result(jax.lax.while_loop(lambda st: ~st[_STOP], body, init(z, ~wanted)))
+            return _solve_from(problem, z, p, options, act if masked else None, ~wanted)
 
         return jax.lax.map(one, (z0, params, acts, queued))
 
