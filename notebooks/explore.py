@@ -44,14 +44,27 @@ import matplotlib
 import matplotlib.pyplot as plt
 import numpy as np
 
-from jaxswing import bridge_log
-from jaxswing.assist import assisted_swing, solve_eq3
-from jaxswing.export import default_limits, export_profile, profile_document
-from jaxswing.families import family_torque
-from jaxswing.fit import fit_trajectory, trajectory_fit_data
-from jaxswing.leg import calibrate, muscle_states
-from jaxswing.params import N_KNOTS, natural_frequency
-from jaxswing.solve import pendulum_problem, solve_pendulum, trajectory_of
+from hardware_analysis import bridge_log
+from jaxswing.models import N_KNOTS, muscle_states, natural_frequency
+from jaxswing.problems import (
+    assisted_swing,
+    calibrate,
+    pendulum_problem,
+    solve_eq3,
+    solve_pendulum,
+    trajectory_of,
+)
+from jaxswing.profiles import (
+    default_limits,
+    export_profile,
+    family_torque,
+    fit_trajectory,
+    profile_document,
+    trajectory_fit_data,
+)
+
+# jaxswing's solvers need float64; a program turns it on once, before any JAX array exists.
+jax.config.update("jax_enable_x64", True)
 
 # Inside Jupyter the inline backend draws the figures; elsewhere without a display, use Agg.
 INLINE = "inline" in matplotlib.get_backend()

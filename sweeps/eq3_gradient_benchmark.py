@@ -21,9 +21,10 @@ import jax.numpy as jnp
 import numpy as np
 import scipy.integrate
 
-import jaxswing  # noqa: F401
-from jaxswing.assist import WEIGHTS, assisted_vector_field, eq3_cost, solve_eq3
-from jaxswing.leg import bio_torque, calibrate, initial_state
+from jaxswing.models import bio_torque, initial_state
+from jaxswing.problems import WEIGHTS, assisted_vector_field, calibrate, eq3_cost, solve_eq3
+
+jax.config.update("jax_enable_x64", True)  # jaxswing's solvers run in float64
 
 
 def median_time(fn, repeats):

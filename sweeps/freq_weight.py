@@ -86,10 +86,13 @@ def main(argv=None):
     try:
         args = parse_args(sys.argv[1:] if argv is None else argv)
         out = prepare_out(args.out)
-        from jaxswing import sharding
+        # Before JAX runs anything: XLA reads its flags and the CPU's device count once.
+        import jaxswing
+        from jaxswing import runtime
 
-        sharding.cpu_devices_per_core(args.cpu_devices)  # before JAX runs anything
-        from jaxswing.costs import COSTS
+        jaxswing.enable_fast_compile()
+        runtime.cpu_devices_per_core(args.cpu_devices)
+        from jaxswing.problems import COSTS
 
         costs = COSTS if args.costs is None else [c.strip() for c in args.costs.split(",")]
         for c in costs:
@@ -99,20 +102,22 @@ def main(argv=None):
         print(f"error: {e}", file=sys.stderr)
         return 2
 
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
     enable_compilation_cache()
-    import jaxswing  # noqa: F401  (enables float64)
-    from jaxswing import stages
+    from jaxswing import pipeline
 
-    # The muscle and profile stages' big solver programs compile in another process while the
-    # stages before them run (jaxswing.precompile).
+    # The muscle and profile stages' big solver programs compile ahead while the stages
+    # before them run (jaxswing.runtime.precompile).
     if "muscle" in args.stages:
-        from jaxswing import assist
+        from jaxswing.problems import _eq3
 
-        assist.precompile()
+        _eq3.precompile()
     if "profiles" in args.stages:
-        from jaxswing import reoptimise
+        from jaxswing.profiles import _reoptimise
 
-        reoptimise.precompile()
+        _reoptimise.precompile()
 
     summary_path = out / "summary.json"
     summary = {}
@@ -121,7 +126,7 @@ def main(argv=None):
             summary = json.loads(summary_path.read_text())
         except ValueError:
             summary = {}
-    summary.update(stages.header(args.freqs, args.smoke))
+    summary.update(pipeline.header(args.freqs, args.smoke))
     summary["created"] = datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
     timing = summary.get("timing", {})
     t_all = time.perf_counter()
@@ -129,24 +134,22 @@ def main(argv=None):
         t0 = time.perf_counter()
         progress(f"stage {stage}: start")
         if stage == "pendulum":
-            summary["pendulum"] = stages.pendulum_stage(
+            summary["pendulum"] = pipeline.pendulum_stage(
                 args.freqs, costs, out, args.smoke, progress
             )
         elif stage == "muscle":
-            calibration, discrete = stages.muscle_stage(args.freqs, out, args.smoke, progress)
+            calibration, discrete = pipeline.muscle_stage(args.freqs, out, args.smoke, progress)
             summary["calibration"], summary["muscle_discrete"] = calibration, discrete
         elif stage == "profiles":
-            from jaxswing import profiles
-
-            summary["profiles"] = profiles.run(args.freqs, out, args.smoke, progress, summary)
-            profiles.write_report(summary, out)
+            summary["profiles"] = pipeline.profiles_stage(
+                args.freqs, out, args.smoke, progress, summary
+            )
+            pipeline.write_report(summary, out)
         timing[stage] = round(time.perf_counter() - t0, 3)
         progress(f"stage {stage}: done in {timing[stage]:.1f} s")
         summary["timing"] = timing
         _write_json(summary_path, summary)
-    from jaxswing import plots
-
-    plots.wait()  # the stages' figures, drawn in a thread while the next stage ran
+    pipeline.wait_for_figures()  # the stages' figures, drawn in a thread while the next stage ran
     timing["total"] = round(time.perf_counter() - t_all, 3)
     summary["timing"] = timing
     _write_json(summary_path, summary)
@@ -156,14 +159,14 @@ def main(argv=None):
 
 def enable_compilation_cache():
     """Keep compiled XLA programs between runs, and the big solver programs in traced form
-    (`jaxswing.programs`): a second run skips most of the JIT wait.
+    (`jaxswing.runtime._programs`): a second run skips most of the JIT wait.
 
     The folder is `$JAXSWING_CACHE_DIR`, else `~/.cache/jaxswing/xla` (the traced programs
     in its `exported/`); set the variable to an empty string to turn both off.
     """
     import jax
 
-    from jaxswing import programs
+    from jaxswing import runtime
 
     folder = os.environ.get("JAXSWING_CACHE_DIR", str(Path.home() / ".cache" / "jaxswing" / "xla"))
     if folder:
@@ -172,7 +175,7 @@ def enable_compilation_cache():
         # program, tiny ones included, saved 7 s more of a cached smoke run but cost about as
         # much in writes on the first run.
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.1)
-        programs.enable(Path(folder) / "exported")
+        runtime.keep_programs(Path(folder) / "exported")
 
 
 def _write_json(path, obj):

@@ -15,13 +15,13 @@ The manifest (JSON; paths relative to it) names one session's captures:
 
 The RF MVC comes from the `rf` column of its file, the BF MVC from the `bf` column of its own;
 `simulation`, `synthetic` and `columns` (an explicit column mapping for every file) are
-optional. The processing (filters, MVC, RMS, eq. 5) is `jaxswing.emg`'s.
+optional. The processing (filters, MVC, RMS, eq. 5) is `hardware_analysis.emg`'s.
 
 Writes, in DIR:
 
 - `hardware.json`: `{"schema": "jaxswing.hardware/1", "subject", "synthetic", "results":
   [{"profile", "freq_factor", "vs_no_exo", "vs_unpowered", "repeat_spread", ...}], ...}`, all
-  fractions (see `jaxswing.emg.analyse_session`), plus `tables` (the group means of Tables 4–6).
+  fractions (see `hardware_analysis.emg.analyse_session`), plus `tables` (the group means of Tables 4–6).
 - `table2.md/.csv` (vs no exoskeleton, NE) and `table3.md/.csv` (vs unpowered, ZA): rows the six
   profiles, columns 80/90/110/120 % NF, percent, each beside the paper's number.
 - `table4.md/.csv` (low = 80 + 90 % vs high = 110 + 120 % NF), `table5` (general vs positive
@@ -49,7 +49,7 @@ import json
 import sys
 from pathlib import Path
 
-from jaxswing import emg, paper
+from hardware_analysis import emg, paper
 
 FREQ_LABELS = {k: f"{round(100 * k)}% NF" for k in paper.FREQUENCY_FACTORS}
 SYNTHETIC_LABEL = "SYNTHETIC DATA"

@@ -10,7 +10,7 @@ muscle leg) and the same constraint tolerance (1e-10) for every solver:
 - **pendulum**: the minimum-RMS swing (min mean u², rest to rest from −20° to 30°), at
   frequency factors spread over 0.7–1.3, half general and half positive work (u ≥ 0 and
   ω ≥ 0 at every integrator step, i.e. τ·ω ≥ 0), for each batch size of `--batches`;
-- **muscle**: eq. 3 on the calibrated muscle leg (`jaxswing.assist`, w = `DEFAULT_W`), at
+- **muscle**: eq. 3 on the calibrated muscle leg (`jaxswing.problems._eq3`, w = `DEFAULT_W`), at
   frequency factors 0.8, 0.9, 1.1, 1.2 (repeated as needed), general and positive work.
 
 Solvers:
@@ -152,10 +152,10 @@ def pendulum_cases(batch):
 
 def compiled_batch_call(solver, batch, chunk_size):
     """(compile seconds, a call on `batch` returning host results): blocks of `chunk_size`
-    problems per device, as the library runs them (`jaxswing.sharding.map_in_chunks`)."""
+    problems per device, as the library runs them (`jaxswing.runtime.map_in_chunks`)."""
     import jax
 
-    from jaxswing import sharding
+    from jaxswing.runtime import _sharding as sharding
 
     t0 = time.perf_counter()
     blocks, positions = sharding.chunk_blocks(batch, chunk_size, padding_mask=True)
@@ -171,7 +171,7 @@ def compiled_batch_call(solver, batch, chunk_size):
 def jaxswing_pendulum(cases, repeats):
     import jax
 
-    from jaxswing.solve import (
+    from jaxswing.problems._pendulum_ocp import (
         CHUNK_SIZE,
         DiscreteConfig,
         batch_solver,
@@ -326,7 +326,7 @@ class ScipyPendulum:
 
 
 def scipy_pendulum(cases, max_problems):
-    from jaxswing.solve import DiscreteConfig, initial_guess, pendulum_problem
+    from jaxswing.problems._pendulum_ocp import DiscreteConfig, initial_guess, pendulum_problem
 
     idx = even_subset(len(cases), max_problems)
     out = {"indices": idx, "cost": [], "converged": [], "times": [], "max_violation": []}
@@ -356,7 +356,7 @@ def muscle_cases(batch):
 def calibrated_models(freqs):
     import jax
 
-    from jaxswing import leg
+    from jaxswing.models import _leg as leg
 
     calibrated, _ = leg.calibrate(list(freqs))
     return {k: jax.tree.map(lambda x, i=i: x[i], calibrated) for i, k in enumerate(freqs)}
@@ -365,7 +365,7 @@ def calibrated_models(freqs):
 def eq3_problems(cases, substeps):
     import jax.numpy as jnp
 
-    from jaxswing import assist
+    from jaxswing.problems import _eq3 as assist
 
     models = calibrated_models(tuple(sorted({k for k, _ in cases})))
     batch_models = assist.stack([models[k] for k, _ in cases])
@@ -381,7 +381,7 @@ def eq3_problems(cases, substeps):
 def jaxswing_muscle(cases, substeps, repeats):
     import jax
 
-    from jaxswing import assist
+    from jaxswing.problems import _eq3 as assist
 
     problems = eq3_problems(cases, substeps)
     compile_s, call = compiled_batch_call(
@@ -598,8 +598,8 @@ class CasadiEq3:
         import jax.numpy as jnp
         from casadi_reference import _IPOPT
 
-        from jaxswing.assist import SWING_MARGIN_DEG, assisted_vector_field
-        from jaxswing.leg import bio_torque, initial_state
+        from jaxswing.models._leg import bio_torque, initial_state
+        from jaxswing.problems._eq3 import SWING_MARGIN_DEG, assisted_vector_field
 
         self.positive_work, self.substeps = positive_work, substeps
         paths, self.treedef = jax.tree_util.tree_flatten_with_path(model)
@@ -660,7 +660,7 @@ class CasadiEq3:
     def solve(self, model, w, scale, u_init, x_init):
         import jax
 
-        from jaxswing.leg import initial_state
+        from jaxswing.models._leg import initial_state
 
         n = self.n
         leaves = [float(x) for x in jax.tree.leaves(model)]
@@ -690,7 +690,7 @@ def casadi_muscle(cases, substeps, repeats):
     import jax
     import jax.numpy as jnp
 
-    from jaxswing import assist
+    from jaxswing.problems import _eq3 as assist
 
     problems = eq3_problems(cases, substeps)
     model0 = jax.tree.map(lambda x: x[0], problems.model)
@@ -730,7 +730,7 @@ def scipy_muscle(cases, substeps, max_problems):
     import jax.numpy as jnp
     from scipy.optimize import minimize
 
-    from jaxswing import assist
+    from jaxswing.problems import _eq3 as assist
 
     problems = eq3_problems(cases, substeps)
     problem = functools.partial(assist._problem, substeps=substeps)
@@ -861,13 +861,17 @@ def machine_info():
 
 def main(argv=None):
     args = parse_args(argv)
-    from jaxswing import sharding
+    import jaxswing
+    from jaxswing import runtime
 
-    sharding.cpu_devices_per_core(args.cpu_devices)  # before JAX runs anything
-    import jax  # noqa: F401
+    # Before JAX runs anything: the sweep's own compile settings and device split.
+    jaxswing.enable_fast_compile()
+    runtime.cpu_devices_per_core(args.cpu_devices)
+    import jax
 
-    import jaxswing  # noqa: F401  (float64)
-    from jaxswing.leg import DEFAULT_SUBSTEPS
+    jax.config.update("jax_enable_x64", True)  # jaxswing's solvers run in float64
+
+    from jaxswing.models._leg import DEFAULT_SUBSTEPS
 
     quiet = args.json
     info = machine_info()

@@ -68,7 +68,7 @@ class BadInput(Exception):
 
 def paper_plant() -> dict:
     """The default plant: Table 2 vs NE, and per frequency the ZA/NE ratio of Tables 2–3."""
-    from jaxswing import paper
+    from hardware_analysis import paper
 
     za_over_ne = {}
     for k in paper.FREQUENCY_FACTORS:

@@ -13,13 +13,13 @@ os.environ.setdefault("JAXSWING_CACHE_DIR", str(_CACHE))
 jax.config.update("jax_compilation_cache_dir", os.environ["JAXSWING_CACHE_DIR"])
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
-from jaxswing.params import FREQUENCY_FACTORS as DEFAULT_FREQS
+from jaxswing.models._params import FREQUENCY_FACTORS as DEFAULT_FREQS
 
 
 @pytest.fixture(scope="session")
 def rms_solutions():
     """The minimum-RMS pendulum optimum at the four default frequencies, both work modes."""
-    from jaxswing.solve import pendulum_problem, solve_pendulum
+    from jaxswing.problems._pendulum_ocp import pendulum_problem, solve_pendulum
 
     cases = [(pw, k) for pw in (False, True) for k in DEFAULT_FREQS]
     results = solve_pendulum([pendulum_problem("rms", pw, k) for pw, k in cases])

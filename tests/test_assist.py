@@ -7,9 +7,16 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxswing import nlp
-from jaxswing.assist import Eq3Problem, _problem, eq3_cost, eq3_terms, shooting_problem, solve_eq3
-from jaxswing.leg import calibrate
+from jaxswing.nlp import _solver as nlp
+from jaxswing.problems._calibration import calibrate
+from jaxswing.problems._eq3 import (
+    Eq3Problem,
+    _problem,
+    eq3_cost,
+    eq3_terms,
+    shooting_problem,
+    solve_eq3,
+)
 
 WEIGHTS = (0.0, 0.99, 0.995, 0.999)
 

@@ -57,8 +57,8 @@ def test_casadi_muscle_model_is_jaxswings():
     import casadi as ca
     import solver_benchmark as sb
 
-    from jaxswing.assist import assisted_vector_field
-    from jaxswing.leg import bio_torque, initial_state, muscle_leg
+    from jaxswing.models._leg import bio_torque, initial_state, muscle_leg
+    from jaxswing.problems._eq3 import assisted_vector_field
 
     model = muscle_leg(0.9)
     leaves, treedef = jax.tree.flatten(model)

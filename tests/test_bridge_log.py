@@ -1,4 +1,4 @@
-"""Bridge-log analysis (jaxswing.bridge_log) on logs of real `hardware_bridge run --sim` runs."""
+"""Bridge-log analysis (hardware_analysis.bridge_log) on logs of real `hardware_bridge run --sim` runs."""
 
 import re
 import subprocess
@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from hardware_analysis import bridge_log
 from hardware_bridge.log import HEADER
 from hardware_bridge.profile import load_profile
-from jaxswing import bridge_log
 
 ROOT = Path(__file__).resolve().parents[1]
 PROFILE = ROOT / "hardware_bridge" / "examples" / "RMS_90.json"
@@ -67,7 +67,7 @@ def test_forward_torque_follows_the_profile_curve(sim_log):
 def test_cli_writes_summary_and_figure(sim_log, tmp_path):
     log, _ = sim_log
     proc = subprocess.run(
-        [sys.executable, "-m", "jaxswing.bridge_log", str(log), "--profile", str(PROFILE),
+        [sys.executable, "-m", "hardware_analysis.bridge_log", str(log), "--profile", str(PROFILE),
          "--out", str(tmp_path)],
         capture_output=True, text=True, cwd=ROOT, timeout=120,
     )  # fmt: skip

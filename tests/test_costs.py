@@ -5,8 +5,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxswing.costs import COSTS, exact_costs, surrogate_costs
-from jaxswing.solve import DiscreteConfig, _problem, pendulum_problem, trajectory_of
+from jaxswing.problems._costs import COSTS, exact_costs, surrogate_costs
+from jaxswing.problems._pendulum_ocp import (
+    DiscreteConfig,
+    _problem,
+    pendulum_problem,
+    trajectory_of,
+)
 
 RNG = np.random.default_rng(0)
 U = jnp.asarray(RNG.normal(2.0, 3.0, 20))
@@ -49,7 +54,7 @@ def test_constraint_jacobian_matches_finite_differences():
 @pytest.mark.parametrize("cost", ["rms", "energy", "impulse"])
 def test_surrogates_track_exact_costs(cost):
     """The smooth surrogate, rescaled, is within its stated smoothing of the exact cost."""
-    from jaxswing.costs import REGULARISATION, SMOOTHING, reference_scales
+    from jaxswing.problems._costs import REGULARISATION, SMOOTHING, reference_scales
 
     p = pendulum_problem(cost, False, 1.0)
     traj = trajectory_of(U, p)

@@ -1,11 +1,11 @@
-"""EMG pipeline (jaxswing.emg): loaders, filters, MVC, eq. 5, manifest; the paper's tables."""
+"""EMG pipeline (hardware_analysis.emg): loaders, filters, MVC, eq. 5, manifest; the paper's tables."""
 
 import json
 
 import numpy as np
 import pytest
 
-from jaxswing import emg, paper
+from hardware_analysis import emg, paper
 
 FS = 2000.0
 

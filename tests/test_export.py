@@ -11,7 +11,8 @@ import pytest
 import jaxswing
 from hardware_bridge.errors import BadInputError
 from hardware_bridge.profile import EXAMPLES_DIR, evaluate_profile, load_profile
-from jaxswing.export import (
+from jaxswing.models._params import FREQUENCY_FACTORS, natural_frequency
+from jaxswing.profiles._export import (
     PROFILE_NAMES,
     default_limits,
     export_profile,
@@ -20,9 +21,14 @@ from jaxswing.export import (
     profile_filename,
     write_profile,
 )
-from jaxswing.families import FAMILIES, FamilyBounds, from_unconstrained, n_free, params_to_dict
-from jaxswing.fit import fit_family
-from jaxswing.params import FREQUENCY_FACTORS, natural_frequency
+from jaxswing.profiles._families import (
+    FAMILIES,
+    FamilyBounds,
+    from_unconstrained,
+    n_free,
+    params_to_dict,
+)
+from jaxswing.profiles._fit import fit_family
 
 DENSE_DEG = np.linspace(-25.0, 35.0, 5001)
 NF_HZ = float(natural_frequency())

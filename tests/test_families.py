@@ -5,12 +5,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxswing.families import (
+from jaxswing.models._gate import forward_gate
+from jaxswing.problems._pendulum_ocp import pendulum_problem, trajectory_of
+from jaxswing.profiles._families import (
     DEFAULT_PKK_WIDTH_DEG,
     FAMILIES,
     FamilyBounds,
     family_torque,
-    forward_gate,
     forward_swing_torque,
     free_param_names,
     from_unconstrained,
@@ -21,8 +22,7 @@ from jaxswing.families import (
     params_to_dict,
     to_unconstrained,
 )
-from jaxswing.fit import fit_family, fit_trajectory
-from jaxswing.solve import pendulum_problem, trajectory_of
+from jaxswing.profiles._fit import fit_family, fit_trajectory
 
 START, END = -20.0, 30.0
 BOUNDS = FamilyBounds()

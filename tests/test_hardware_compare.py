@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from jaxswing import paper
+from hardware_analysis import paper
 
 ROOT = Path(__file__).resolve().parents[1]
 COMPARE = ROOT / "sweeps" / "hardware_compare.py"

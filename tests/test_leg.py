@@ -1,4 +1,4 @@
-"""Tests of the muscle-driven leg (jaxswing.leg, DESIGN §4).
+"""Tests of the muscle-driven leg (jaxswing.models._leg, DESIGN §4).
 
 Tolerances stated where they are used. "Meets the timing" (`leg.FEASIBILITY`): |θ(T) − 30°|
 < 1°, |ω(T)| < 0.1 rad/s and |arrival − T| < 3 % of T, arrival being the first time after
@@ -15,10 +15,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxswing import leg as L
-from jaxswing import muscle as M
-from jaxswing.params import FREQUENCY_FACTORS
-from jaxswing.simulate import Trajectory, rollout
+from jaxswing.models import _leg as L
+from jaxswing.models import _muscle as M
+from jaxswing.models._integrate import Trajectory, rollout
+from jaxswing.models._params import FREQUENCY_FACTORS
+from jaxswing.problems import calibrate
 
 jax.config.update("jax_enable_x64", True)
 
@@ -40,13 +41,13 @@ _swing = jax.jit(L.simulate_swing)
 @pytest.fixture(scope="module")
 def tracking():
     """Calibrated minimum-jerk-tracking legs at the four frequencies (one vmapped call)."""
-    return L.calibrate(KS)
+    return calibrate(KS)
 
 
 @pytest.fixture(scope="module")
 def setpoint():
     """Calibrated legs with the paper's setpoint controller (same compiled function)."""
-    return L.calibrate(KS, L.muscle_leg(reference_tracking=0.0))
+    return calibrate(KS, L.muscle_leg(reference_tracking=0.0))
 
 
 # --------------------------------------------------------------------------------------------
@@ -359,7 +360,7 @@ def test_field_curvature_pattern_is_the_fields_own():
     # Second derivatives of every row of the field in w = (state, τ) at states spread over the
     # bumpers, the forward gate and far from the muscles' equilibria: zero off the declared
     # pairs, and each declared pair curved somewhere (the pattern is not just dense).
-    from jaxswing.assist import assisted_vector_field, shooting_problem
+    from jaxswing.problems._eq3 import assisted_vector_field, shooting_problem
 
     model = L.muscle_leg(1.0)
     rng = np.random.default_rng(0)

@@ -1,4 +1,4 @@
-"""Tests of the Hill-type muscle–tendon unit (jaxswing.muscle, DESIGN §4)."""
+"""Tests of the Hill-type muscle–tendon unit (jaxswing.models._muscle, DESIGN §4)."""
 
 import dataclasses
 import math
@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxswing import muscle as m
+from jaxswing.models import _muscle as m
 
 # Before any array exists (the imports above create none).
 jax.config.update("jax_enable_x64", True)

@@ -8,9 +8,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxswing import nlp
-from jaxswing.costs import COSTS
-from jaxswing.solve import (
+from jaxswing.nlp import _solver as nlp
+from jaxswing.problems._costs import COSTS
+from jaxswing.problems._pendulum_ocp import (
     DiscreteConfig,
     _problem,
     active_rows,
@@ -278,7 +278,7 @@ def test_an_arrow_pattern_takes_two_colours_not_one_per_column():
 
 
 def test_muscle_leg_curvature_takes_three_products():
-    from jaxswing.assist import shooting_problem
+    from jaxswing.problems._eq3 import shooting_problem
 
     seeds = nlp.curvature_colouring(shooting_problem().field_curvature, 8)[0]
     assert seeds.shape[1] == 3  # instead of one per direction of (state, τ): 8

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from jaxswing import plots
+from jaxswing.pipeline import _plots as plots
 
 
 def test_queued_figures_are_written_by_wait(tmp_path):

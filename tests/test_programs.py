@@ -6,8 +6,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxswing import programs, sharding
-from jaxswing.params import LegParams
+from jaxswing.models._params import LegParams
+from jaxswing.runtime import _programs as programs
+from jaxswing.runtime import _sharding as sharding
 
 TRACES = []
 

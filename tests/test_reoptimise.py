@@ -6,11 +6,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxswing import nlp
-from jaxswing import reoptimise as ro
-from jaxswing.assist import DEFAULT_W, eq3_terms
-from jaxswing.families import FamilyBounds, is_feasible, params_from_dict
-from jaxswing.leg import DEFAULT_SUBSTEPS, calibrate
+from jaxswing.models._leg import DEFAULT_SUBSTEPS
+from jaxswing.nlp import _solver as nlp
+from jaxswing.problems._calibration import calibrate
+from jaxswing.problems._eq3 import DEFAULT_W, eq3_terms
+from jaxswing.profiles import _reoptimise as ro
+from jaxswing.profiles._families import FamilyBounds, is_feasible, params_from_dict
 
 SUBSTEPS = DEFAULT_SUBSTEPS  # the muscle leg needs 40 RK4 steps per knot (leg.py)
 DERIVATIVE_SUBSTEPS = 10  # the derivatives agree on any grid; a short one compiles faster

@@ -12,7 +12,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxswing import precompile, sharding
+from jaxswing.runtime import _precompile as precompile
+from jaxswing.runtime import _sharding as sharding
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -22,8 +23,8 @@ SCRIPT = textwrap.dedent(
     import jax
     import numpy as np
     import jaxswing
-    from jaxswing import sharding
-    from jaxswing.solve import DiscreteConfig, batch_solver, pendulum_problem, stack_problems
+    from jaxswing.runtime import _sharding as sharding
+    from jaxswing.problems._pendulum_ocp import DiscreteConfig, batch_solver, pendulum_problem, stack_problems
 
     assert jax.device_count() == 2, jax.devices()
     # 5 problems: an odd batch, so that padding to the device count is exercised.
@@ -60,13 +61,13 @@ SCRIPT = textwrap.dedent(
     import sys
     sys.path.insert(0, "tests")
     import test_sharding
-    from jaxswing import precompile
+    from jaxswing.runtime import _precompile as precompile
     precompile.start(test_sharding.pendulum_solver_and_example, padding_mask=True).result()
     early = jax.device_get(sharding.map_in_chunks(solver, batch, 2, padding_mask=True))
     out["precompiled_z"] = float(np.max(np.abs(np.asarray(chunked.z) - np.asarray(early.z))))
-    # The program kept traced between runs (jaxswing.programs), then read back as a new run.
+    # The program kept traced between runs (jaxswing.runtime._programs), then read back as a new run.
     import tempfile
-    from jaxswing import programs
+    from jaxswing.runtime import _programs as programs
     precompile._STARTED.clear()
     jax.config.update("jax_compilation_cache_dir", tempfile.mkdtemp())
     programs.enable(tempfile.mkdtemp())
@@ -156,7 +157,12 @@ def test_map_in_chunks_calls_one_shape_and_equals_the_whole_call():
 
 
 def pendulum_solver_and_example():
-    from jaxswing.solve import DiscreteConfig, batch_solver, pendulum_problem, stack_problems
+    from jaxswing.problems._pendulum_ocp import (
+        DiscreteConfig,
+        batch_solver,
+        pendulum_problem,
+        stack_problems,
+    )
 
     example = stack_problems([pendulum_problem("rms", False, 1.0)])  # values do not matter
     return batch_solver(DiscreteConfig(substeps=10)), example, 2, None
@@ -190,7 +196,7 @@ def test_precompiled_program_is_the_one_map_in_chunks_runs(monkeypatch):
 
 
 def test_precompile_in_another_process_leaves_the_program_to_read_back(tmp_path, monkeypatch):
-    from jaxswing import programs
+    from jaxswing.runtime import _programs as programs
 
     monkeypatch.setattr(precompile, "_STARTED", {})
     monkeypatch.setattr(programs, "_LOADED", {})
@@ -214,8 +220,9 @@ def test_precompile_in_another_process_leaves_the_program_to_read_back(tmp_path,
 
 def test_precompile_examples_have_the_signature_of_the_stages_blocks(monkeypatch):
     # Otherwise the background compile is wasted: the stage misses it and compiles again.
-    from jaxswing import assist, reoptimise
-    from jaxswing.leg import calibrate
+    from jaxswing.problems import _eq3 as assist
+    from jaxswing.problems._calibration import calibrate
+    from jaxswing.profiles import _reoptimise as reoptimise
 
     started = []
     monkeypatch.setattr(

@@ -6,9 +6,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxswing.params import LegParams, swing_task
-from jaxswing.pendulum import pendulum_vector_field
-from jaxswing.simulate import rollout, rollout_diffrax
+from jaxswing.models._integrate import rollout, rollout_diffrax
+from jaxswing.models._params import LegParams, swing_task
+from jaxswing.models._pendulum import pendulum_vector_field
 
 LEG = LegParams()
 X0 = jnp.array([np.radians(-20.0), 0.0])

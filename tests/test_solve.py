@@ -6,10 +6,10 @@ import pytest
 import scipy.linalg
 from casadi_reference import solve_min_rms
 
-from jaxswing.nlp import SolverOptions
-from jaxswing.params import FREQUENCY_FACTORS as DEFAULT_FREQS
-from jaxswing.params import LegParams, swing_task
-from jaxswing.solve import (
+from jaxswing.models._params import FREQUENCY_FACTORS as DEFAULT_FREQS
+from jaxswing.models._params import LegParams, swing_task
+from jaxswing.nlp._solver import SolverOptions
+from jaxswing.problems._pendulum_ocp import (
     DiscreteConfig,
     _problem,
     active_rows,
@@ -105,7 +105,7 @@ def test_absent_rows_are_the_masked_ones_and_leave_the_optimum():
 
     import jax
 
-    from jaxswing import nlp
+    from jaxswing.nlp import _solver as nlp
 
     config = DiscreteConfig(substeps=10)
     black_box = functools.partial(_problem, config=config)
@@ -129,7 +129,7 @@ def test_absent_rows_are_the_masked_ones_and_leave_the_optimum():
 def test_every_cost_converges_across_the_frequency_range():
     """All six costs in both work modes over 0.7-1.3 NF (an epigraph bound started far
     from its optimum once cost energy, PW, 150 iterations without converging at 0.9 NF)."""
-    from jaxswing.costs import COSTS
+    from jaxswing.problems._costs import COSTS
 
     cases = [(c, pw, k) for c in COSTS for pw in (False, True) for k in np.linspace(0.7, 1.3, 7)]
     results = solve_pendulum([pendulum_problem(c, pw, k) for c, pw, k in cases])

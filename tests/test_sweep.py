@@ -168,7 +168,7 @@ PROFILE_FIELDS = {
 
 def test_smoke_profiles_exported_and_tabulated(smoke):
     from hardware_bridge.profile import evaluate_profile, load_profile
-    from jaxswing.export import jax_evaluate
+    from jaxswing.profiles._export import jax_evaluate
 
     out, summary = smoke
     entries = summary["profiles"]

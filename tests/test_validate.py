@@ -4,8 +4,12 @@ import jax
 import numpy as np
 import pytest
 
-from jaxswing.leg import calibrate
-from jaxswing.validate import paired_significance, perturbed_subjects, population_rms_bio_torque
+from jaxswing.problems._calibration import calibrate
+from jaxswing.profiles._validate import (
+    paired_significance,
+    perturbed_subjects,
+    population_rms_bio_torque,
+)
 
 
 @pytest.fixture(scope="module")

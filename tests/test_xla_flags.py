@@ -3,7 +3,7 @@ import os
 import subprocess
 import sys
 
-from jaxswing import xla_flags
+from jaxswing.runtime import _xla_flags as xla_flags
 
 BOTH = ["--xla_cpu_use_fusion_emitters=false", "--xla_backend_optimization_level=1"]
 
@@ -54,17 +54,31 @@ def _run_without_xla_flags(code):
     )
 
 
-def test_importing_jaxswing_sets_them_and_xla_accepts_them():
+def test_importing_jaxswing_changes_no_process_state():
+    # A library import must leave the user's JAX alone: no XLA flags, no float64.
+    code = (
+        "import os, jax, jaxswing, jaxswing.pipeline, hardware_analysis.emg;"
+        "print(os.environ.get('XLA_FLAGS', '<unset>'));"
+        "print(jax.config.jax_enable_x64)"
+    )
+    out = _run_without_xla_flags(code)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["<unset>", "False"]
+
+
+def test_enable_fast_compile_sets_them_and_xla_accepts_them():
     # An unknown flag would abort this process at its first computation.
     code = (
         "import os, jaxswing, jax.numpy as jnp;"
+        "print(jaxswing.enable_fast_compile() == os.environ['XLA_FLAGS'].split());"
         "print(float(jnp.sin(jnp.asarray(1.0)) + 1));"
         "print(os.environ['XLA_FLAGS'])"
     )
     out = _run_without_xla_flags(code)
     assert out.returncode == 0, out.stderr
-    value, flags = out.stdout.splitlines()
-    assert abs(float(value) - 1.8414709848078965) < 1e-15
+    returned, value, flags = out.stdout.splitlines()
+    assert returned == "True"
+    assert abs(float(value) - 1.8414709848) < 1e-6
     assert flags.split() == BOTH
 
 
@@ -72,8 +86,22 @@ def test_once_jax_has_run_the_environment_is_left_alone():
     # The process would not use them, and its compile processes must compile as it does.
     code = (
         "import os, jax.numpy as jnp; jnp.ones(2).block_until_ready();"
-        "import jaxswing; print(os.environ.get('XLA_FLAGS', '<unset>'))"
+        "import jaxswing; jaxswing.enable_fast_compile();"
+        "print(os.environ.get('XLA_FLAGS', '<unset>'))"
     )
     out = _run_without_xla_flags(code)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "<unset>"
+
+
+def test_solvers_refuse_float32_with_one_clear_error():
+    code = (
+        "import jaxswing\n"
+        "try:\n"
+        "    jaxswing.solve_pendulum([jaxswing.pendulum_problem('rms', False, 1.0)])\n"
+        "except jaxswing.Float64Required as e:\n"
+        "    print('refused:', e)\n"
+    )
+    out = _run_without_xla_flags(code)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.startswith("refused: solve_pendulum needs float64")

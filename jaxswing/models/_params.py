@@ -6,11 +6,11 @@ pytrees, so a batch of them can be `vmap`ped (e.g. `LegParams(mass_kg=jnp.array(
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
-import jax
 import jax.numpy as jnp
+
+from .._pytree import pytree_dataclass
 
 GRAVITY_M_S2 = 9.8
 LEG_LENGTH_M = 0.365
@@ -22,15 +22,7 @@ THETA0_DEG = -20.0
 THETAT_DEG = 30.0
 
 
-def _pytree(cls):
-    """Frozen dataclass whose fields are all pytree leaves."""
-    cls = dataclasses.dataclass(frozen=True)(cls)
-    names = [f.name for f in dataclasses.fields(cls)]
-    jax.tree_util.register_dataclass(cls, data_fields=names, meta_fields=[])
-    return cls
-
-
-@_pytree
+@pytree_dataclass
 class LegParams:
     """Pendulum leg: gravity, hip-to-centre-of-mass length and leg mass."""
 
@@ -44,7 +36,7 @@ class LegParams:
         return self.mass_kg * self.length_m**2
 
 
-@_pytree
+@pytree_dataclass
 class SwingTask:
     """One forward swing: from rest at `theta0` to rest at `thetaT` in `swing_time_s`."""
 

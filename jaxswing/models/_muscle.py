@@ -48,34 +48,12 @@ import jax.numpy as jnp
 from jax import lax
 from jax.typing import ArrayLike
 
-from jaxswing.params import _pytree
-
-__all__ = [
-    "BICEPS_FEMORIS",
-    "RECTUS_FEMORIS",
-    "MuscleForces",
-    "MuscleParams",
-    "activation_rate",
-    "buffer_force",
-    "clip_stimulation",
-    "element_forces",
-    "fiber_velocity",
-    "force_length",
-    "force_velocity",
-    "hip_torque",
-    "inverse_force_velocity",
-    "isometric_fiber_length",
-    "mtc_length",
-    "muscle_force",
-    "parallel_elastic_force",
-    "series_elastic_force",
-    "stack_muscles",
-]
+from .._pytree import pytree_dataclass
 
 _LN_005 = math.log(0.05)  # f_l falls to 5 % of its peak at l̃ = 1 ± w
 
 
-@_pytree
+@pytree_dataclass
 class MuscleParams:
     """One muscle–tendon unit: its own parameters, hip geometry, the shared curve constants and
     the sharpness of every smoothing.

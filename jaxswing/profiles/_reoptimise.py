@@ -1,7 +1,7 @@
 """Angle-based profile families on the muscle leg: simulation and eq. 3 re-optimisation.
 
 A family profile τ(θ) acts on the forward swing only: the applied torque is
-τ(θ)·g(ω) with the forward gate g of `jaxswing.families` (exactly 0 for ω ≤ 0), the same
+τ(θ)·g(ω) with the forward gate g of `jaxswing.profiles` (exactly 0 for ω ≤ 0), the same
 function the bridge plays in FORWARD. Eq. 3's motor term for a continuous profile is
 ∫τ² dt / Δt², which equals τ_mᵀτ_m/Δt for a zero-order-hold profile on N knots of Δt = T/N,
 so families and discrete optima are scored on the same scale.
@@ -24,31 +24,33 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import nlp, sharding
-from . import precompile as ahead_of_time
-from .families import (
-    FAMILIES,
-    LOCATION_NAMES,
-    TORQUE_NAMES,
-    FamilyBounds,
-    family_torque_rad,
-    forward_gate,
-    n_free,
-    params_to_dict,
-)
-from .leg import (
+from .. import nlp, runtime
+from .._float64 import require_float64
+from .._pytree import pytree_dataclass
+from ..models import (
     DEFAULT_SUBSTEPS,
+    N_KNOTS,
     OMEGA,
     THETA,
     MuscleLeg,
     bio_torque,
     bio_torque_of,
+    forward_gate,
     initial_state,
     leg_vector_field,
     muscle_leg,
+    rollout,
+    trajectory_on_grid,
 )
-from .params import N_KNOTS, _pytree
-from .simulate import rollout, trajectory_on_grid
+from ._families import (
+    FAMILIES,
+    LOCATION_NAMES,
+    TORQUE_NAMES,
+    FamilyBounds,
+    family_torque_rad,
+    n_free,
+    params_to_dict,
+)
 
 N_PAD = max(n_free(f) for f in FAMILIES)
 BOUNDS = FamilyBounds()
@@ -137,7 +139,7 @@ def _terms_of(traj, model, family_onehot, params, smoothing_deg):
     return bio, traj.integral(torque**2) / dt**2, jnp.sqrt(bio / T), traj.final_state[THETA]
 
 
-@_pytree
+@pytree_dataclass
 class FamilyProblem:
     """Eq. 3 over a family's parameters on one calibrated leg."""
 
@@ -161,7 +163,7 @@ def _unused(z, p: FamilyProblem):
 
 
 def _outputs(z, traj, p: FamilyProblem):
-    from .assist import SWING_MARGIN_DEG
+    from ..problems import SWING_MARGIN_DEG
 
     bio, motor, _, theta_end = _terms_of(traj, p.model, p.family_onehot, _params(z), SMOOTHING_DEG)
     objective = (p.w * bio + (1 - p.w) * motor) / p.scale + jnp.sum(_unused(z, p) ** 2)
@@ -215,7 +217,7 @@ def shooting_problem(substeps: int = DEFAULT_SUBSTEPS) -> nlp.ShootingProblem:
 REOPT_OPTIONS = nlp.SolverOptions(max_iterations=80)
 
 
-# Problems per device per compiled call (`sharding.map_in_chunks`), solved by
+# Problems per device per compiled call (`runtime.map_in_chunks`), solved by
 # `nlp.solve_batch` each for its own iterations (7-20 across families). The padding is not
 # solved.
 CHUNK_SIZE = 12
@@ -235,7 +237,7 @@ def batch_solver(substeps: int = DEFAULT_SUBSTEPS, options=REOPT_OPTIONS):
 
 def precompile(substeps: int = DEFAULT_SUBSTEPS):
     """Start compiling `reoptimise`'s solver in another process (`precompile.start`)."""
-    return ahead_of_time.start(_solver_and_example, substeps, padding_mask=True)
+    return runtime.precompile(_solver_and_example, substeps, padding_mask=True)
 
 
 def _solver(substeps):
@@ -246,7 +248,7 @@ def _solver(substeps):
 
 
 def _solver_and_example(substeps):
-    from .assist import stack
+    from ..problems import stack
 
     solver, chunk_size, name = _solver(substeps)
     example = FamilyProblem(
@@ -296,7 +298,8 @@ def reoptimise(models, families, start_params, positive_work, w, scales, substep
     `eq3_cost_smoothed` (the solved, rounded one's), `rms_bio_torque_nm`, `motor_effort`,
     `theta_end_deg`.
     """
-    from .assist import stack
+    require_float64("reoptimise")
+    from ..problems import stack
 
     problems = FamilyProblem(
         model=stack(models),
@@ -312,7 +315,7 @@ def reoptimise(models, families, start_params, positive_work, w, scales, substep
     )
     solver, chunk_size, name = _solver(substeps)
     res = jax.device_get(
-        sharding.map_in_chunks(solver, problems, chunk_size, name=name, padding_mask=True)
+        runtime.map_in_chunks(solver, problems, chunk_size, name=name, padding_mask=True)
     )
     out = []
     for i, family in enumerate(families):

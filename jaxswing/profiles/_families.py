@@ -56,6 +56,8 @@ import numpy as np
 from hardware_bridge.motor_config import default_motor_config
 from hardware_bridge.profile import DEFAULT_SWING_DEG, FAMILY_PARAMS
 
+from ..models import FORWARD_GATE_WIDTH_RAD_S, forward_gate
+
 FAMILIES = ("rms", "pkk", "dismm")
 # The bridge owns the contract: torque and location names come from its table.
 TORQUE_NAMES = {f: FAMILY_PARAMS[f][0] for f in FAMILIES}
@@ -68,10 +70,6 @@ FREE_PARAM_NAMES = {f: TORQUE_NAMES[f] + LOCATION_NAMES[f] for f in FAMILIES}
 DEFAULT_PKK_WIDTH_DEG = 2.0
 DEFAULT_MIN_GAP_DEG = 1.0
 MOTOR_MAX_TORQUE_NM = default_motor_config().max_torque_nm  # AK70-10: 25 N·m
-# Forward-swing gate: 0 for ω ≤ 0, a C¹ smoothstep up to 1 at the bridge FSM's 10 deg/s
-# deadband (0.175 rad/s), where the hardware enters FORWARD. Exactly 0 moving backward, so a
-# τ ≥ 0 profile never does negative work.
-FORWARD_GATE_WIDTH_RAD_S = 0.175
 
 
 def _check_family(family: str) -> None:
@@ -204,18 +202,6 @@ def family_torque_rad(
 ):
     """[`family_torque`][] at an angle in radians (the simulation's unit)."""
     return family_torque(family, params, jnp.degrees(angle_rad), swing_deg, smoothing_deg)
-
-
-def forward_gate(omega_rad_s, width_rad_s: float = FORWARD_GATE_WIDTH_RAD_S):
-    """Forward-swing indicator: 0 for ω ≤ 0, 3x² − 2x³ with x = ω/w on (0, w), 1 beyond.
-
-    The bridge's state machine applies torque only in FORWARD, which it enters once the
-    filtered velocity passes its 10 deg/s deadband; this gate is the C¹ version of that switch
-    (w = the deadband). It is exactly 0 whenever ω ≤ 0, so a torque τ ≥ 0 times the gate never
-    does negative work.
-    """
-    x = jnp.clip(omega_rad_s / width_rad_s, 0.0, 1.0)
-    return x * x * (3.0 - 2.0 * x)
 
 
 @functools.partial(jax.jit, static_argnames=("family",))

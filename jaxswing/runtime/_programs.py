@@ -25,7 +25,6 @@ from collections.abc import Callable
 from pathlib import Path
 
 import jax
-import jaxlib
 
 _FOLDER: Path | None = None
 _LOADED: dict = {}
@@ -100,8 +99,7 @@ def _key(name, in_tree, specs):
         name,
         str(in_tree),
         [(s.shape, str(s.dtype), s.weak_type, str(s.sharding)) for s in specs],
-        jax.__version__,
-        jaxlib.__version__,
+        _library_versions(),
         devices[0].platform,
         [str(d) for d in devices],
         jax.config.jax_enable_x64,
@@ -112,10 +110,25 @@ def _key(name, in_tree, specs):
 
 @functools.cache
 def _source_digest():
+    """Every source file a program can depend on: all of jaxswing, recursively, and the
+    hardware_bridge modules it reads constants from."""
+    import hardware_bridge
+
     digest = hashlib.sha256()
-    for path in sorted(Path(__file__).parent.glob("*.py")):
-        digest.update(path.name.encode() + path.read_bytes())
+    for package in (Path(__file__).parents[1], Path(hardware_bridge.__file__).parent):
+        for path in sorted(package.rglob("*.py")):
+            digest.update(str(path.relative_to(package.parent)).encode() + path.read_bytes())
     return digest.hexdigest()
+
+
+@functools.cache
+def _library_versions():
+    import importlib.metadata
+
+    return [
+        importlib.metadata.version(name)
+        for name in ("jax", "jaxlib", "diffrax", "equinox", "numpy")
+    ]
 
 
 def _export(call, in_tree, specs):

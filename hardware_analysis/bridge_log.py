@@ -1,6 +1,6 @@
 """Analysis of a `hardware_bridge` cycle log: torque vs angle in FORWARD, state, timing, faults.
 
-    python -m jaxswing.bridge_log LOG.csv [--profile PROFILE.json] [--out DIR] [--rate HZ]
+    python -m hardware_analysis.bridge_log LOG.csv [--profile PROFILE.json] [--out DIR] [--rate HZ]
         [--clamp NM] [--max-torque-rate NM_S]
 
 writes `DIR/<log name>.summary.json` and `DIR/<log name>.png` and prints the summary. The log is
@@ -407,7 +407,7 @@ def _describe(summary: dict) -> list[str]:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(
-        prog="python -m jaxswing.bridge_log", description=__doc__.splitlines()[0]
+        prog="python -m hardware_analysis.bridge_log", description=__doc__.splitlines()[0]
     )
     parser.add_argument("log", metavar="LOG.csv")
     parser.add_argument("--profile", metavar="PROFILE.json", help="the profile the run played")

@@ -23,9 +23,10 @@ import jax.numpy as jnp
 import numpy as np
 import scipy.stats
 
-from . import sharding
-from .leg import DEFAULT_SUBSTEPS, MuscleLeg
-from .reoptimise import _all_params, family_terms, onehot
+from .. import runtime
+from .._float64 import require_float64
+from ..models import DEFAULT_SUBSTEPS, MuscleLeg
+from ._reoptimise import _all_params, family_terms, onehot
 
 SPREADS = {"mass": 0.10, "f_max": 0.15, "gains": 0.10, "start_angle_deg": 1.0}
 N_SUBJECTS = 100
@@ -63,7 +64,7 @@ def _population_rms(substeps):
     return jax.jit(jax.vmap(lambda rows: inner(*rows)))
 
 
-# Subjects per device and block (`sharding.map_in_chunks`): the nominal subject and the default
+# Subjects per device and block (`runtime.map_in_chunks`): the nominal subject and the default
 # 100 perturbed ones in one block over two devices; a smoke run's 21 run on the same program.
 CHUNK_SIZE = (N_SUBJECTS + 2) // 2
 
@@ -74,12 +75,13 @@ def population_rms_bio_torque(subjects, families, params_vecs, substeps=DEFAULT_
     A profile is (family, parameter vector); the zero profile is ("rms", zeros) and gives
     the unassisted swing.
     """
+    require_float64("population_rms_bio_torque")
     onehots = jnp.asarray(np.stack([onehot(f) for f in families]))
     layouts = [_all_params(f, v) for f, v in zip(families, params_vecs)]
     stacked = [jnp.stack([lay[i] for lay in layouts]) for i in range(len(layouts[0]))]
     n = jax.tree.leaves(subjects)[0].shape[0]
     per_subject = jax.tree.map(lambda x: jnp.broadcast_to(x, (n, *x.shape)), (onehots, stacked))
-    return sharding.map_in_chunks(
+    return runtime.map_in_chunks(
         _population_rms(substeps),
         (subjects, *per_subject),
         CHUNK_SIZE,

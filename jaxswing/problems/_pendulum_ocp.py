@@ -20,11 +20,19 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import nlp, sharding
-from .costs import COSTS, exact_costs, knot_costs, stage_costs, surrogate_costs
-from .params import N_KNOTS, LegParams, SwingTask, swing_task
-from .pendulum import pendulum_vector_field
-from .simulate import interval_torques, rollout, trajectory_on_grid
+from .. import nlp, runtime
+from .._float64 import require_float64
+from ..models import (
+    N_KNOTS,
+    LegParams,
+    SwingTask,
+    interval_torques,
+    pendulum_vector_field,
+    rollout,
+    swing_task,
+    trajectory_on_grid,
+)
+from ._costs import COSTS, exact_costs, knot_costs, stage_costs, surrogate_costs
 
 
 @dataclasses.dataclass(frozen=True)
@@ -180,7 +188,7 @@ def initial_guess(problem: PendulumProblem, config: DiscreteConfig = DiscreteCon
     return jnp.concatenate([u, t[None]])
 
 
-# Problems per device per compiled call (`sharding.map_in_chunks`), solved by
+# Problems per device per compiled call (`runtime.map_in_chunks`), solved by
 # `nlp.solve_batch` each for its own iterations (general problems take 2-3, positive-work ones
 # up to 43). Every batch size runs the same compiled program; the padding is not solved.
 CHUNK_SIZE = 64
@@ -224,19 +232,20 @@ def solve_pendulum(
     problems, config: DiscreteConfig = DiscreteConfig(), options=nlp.SolverOptions()
 ):
     """Solve a list of problems with one compiled program (blocks of `CHUNK_SIZE` per
-    device, `sharding.map_in_chunks`).
+    device, `runtime.map_in_chunks`).
 
     **Returns:** a list of dicts with the knot torques, exact costs, end-state errors and the
     convergence report, one per problem, in order.
     """
+    require_float64("solve_pendulum")
     batch = stack_problems(problems)
     # Named for `programs.stored`: a later run reads the traced program back.
     name = f"solve.batch_solver({config!r}, {options!r})"
-    res = sharding.map_in_chunks(
+    res = runtime.map_in_chunks(
         batch_solver(config, options), batch, CHUNK_SIZE, name=name, padding_mask=True
     )
     # In the solver's blocks too: the smoke run shares the program, and it is kept.
-    diag = sharding.map_in_chunks(
+    diag = runtime.map_in_chunks(
         _diagnostics(config),
         (res.z[:, :-1], batch),
         CHUNK_SIZE,

@@ -13,7 +13,7 @@ biological torque (see the trade-off figure). The solver minimises the same func
 are unchanged).
 
 The motor torque acts only while the leg moves forward, as on the hardware (torque only in
-FORWARD): the applied torque is τ_m·g(ω) with the forward gate of `jaxswing.families`.
+FORWARD): the applied torque is τ_m·g(ω) with the forward gate of `jaxswing.profiles`.
 Positive work τ·ω ≥ 0 is then τ_m ≥ 0 (a bound), since the gate is 0 whenever ω ≤ 0.
 
 The swing must remain a swing: θ(T) ≥ θT − `SWING_MARGIN_DEG` is a constraint of every
@@ -29,24 +29,26 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import nlp, sharding
-from . import precompile as ahead_of_time
-from .families import forward_gate
-from .leg import (
+from .. import nlp, runtime
+from .._float64 import require_float64
+from .._pytree import pytree_dataclass
+from ..models import (
     DEFAULT_SUBSTEPS,
     FIELD_CURVATURE,
+    N_KNOTS,
     OMEGA,
     STATE_NAMES,
     MuscleLeg,
     bio_torque,
     bio_torque_of,
+    forward_gate,
     initial_state,
     leg_vector_field,
     muscle_leg,
+    rollout,
     swing_report,
+    trajectory_on_grid,
 )
-from .params import N_KNOTS, _pytree
-from .simulate import rollout, trajectory_on_grid
 
 WEIGHTS = (0.9, 0.99, 0.995, 0.999, 0.9995, 0.9999)
 DEFAULT_W = 0.995
@@ -83,7 +85,7 @@ def eq3_cost(model: MuscleLeg, w, motor_torque_knots, substeps: int = DEFAULT_SU
     return w * bio + (1.0 - w) * motor
 
 
-@_pytree
+@pytree_dataclass
 class Eq3Problem:
     """One eq. 3 problem: a calibrated leg, a weight, a work mode and the cost scale."""
 
@@ -140,7 +142,7 @@ def shooting_problem(
     )
 
 
-# Problems per device per compiled call (`sharding.map_in_chunks`), solved by
+# Problems per device per compiled call (`runtime.map_in_chunks`), solved by
 # `nlp.solve_batch` each for its own iterations (eq. 3 takes 7-17 across weights and work
 # modes). Every batch size runs the same compiled program; the padding is not solved.
 CHUNK_SIZE = 24
@@ -165,7 +167,7 @@ def batch_solver(
 
 def precompile(substeps: int = DEFAULT_SUBSTEPS, options=nlp.SolverOptions()):
     """Start compiling `solve_eq3`'s solver in another process (`precompile.start`)."""
-    return ahead_of_time.start(_solver_and_example, substeps, options, padding_mask=True)
+    return runtime.precompile(_solver_and_example, substeps, options, padding_mask=True)
 
 
 def _solver(substeps, options):
@@ -185,9 +187,9 @@ def _solver_and_example(substeps, options):
 def unassisted_scale(models: MuscleLeg, substeps: int = DEFAULT_SUBSTEPS) -> np.ndarray:
     """∫τ_b² dt of each unassisted swing of a batch of models (leading axis): eq. 3's scale.
 
-    Like the reports, it runs in the solver's blocks (`sharding.map_in_chunks`): a smoke
+    Like the reports, it runs in the solver's blocks (`runtime.map_in_chunks`): a smoke
     run's batches share the default run's program, and a later run reads it back."""
-    return sharding.map_in_chunks(
+    return runtime.map_in_chunks(
         _unassisted_scale(substeps, N_KNOTS),
         models,
         CHUNK_SIZE,
@@ -244,11 +246,12 @@ def solve_eq3(
     models, weights, positive_work, substeps: int = DEFAULT_SUBSTEPS, options=nlp.SolverOptions()
 ):
     """Solve eq. 3 for lists of (calibrated model, w, positive_work) with one compiled program
-    (blocks of `CHUNK_SIZE` per device, `sharding.map_in_chunks`).
+    (blocks of `CHUNK_SIZE` per device, `runtime.map_in_chunks`).
 
     **Returns:** a list of dicts (torques, RMS τ_b assisted and unassisted, PR, motor
     effort, timing error, end state, convergence report), in order.
     """
+    require_float64("solve_eq3")
     batch_models = stack(models)
     scale = unassisted_scale(batch_models, substeps)
     problems = Eq3Problem(
@@ -258,8 +261,8 @@ def solve_eq3(
         scale=scale,
     )
     solver, chunk_size, name = _solver(substeps, options)
-    res = sharding.map_in_chunks(solver, problems, chunk_size, name=name, padding_mask=True)
-    diag = sharding.map_in_chunks(
+    res = runtime.map_in_chunks(solver, problems, chunk_size, name=name, padding_mask=True)
+    diag = runtime.map_in_chunks(
         _diagnostics(substeps),
         (batch_models, res.z),
         CHUNK_SIZE,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from .params import LegParams
+from ._params import LegParams
 
 
 def pendulum_vector_field(t, state, torque_nm, leg: LegParams, linearised: bool = False):

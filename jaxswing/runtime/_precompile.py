@@ -3,7 +3,7 @@
 A sweep starts its later stages' big solver programs here ([`start`][]), and they compile on
 a spare core while its earlier stages run; `sharding.map_in_chunks` then runs them.
 
-    from jaxswing import precompile
+    from . import _precompile as precompile
     precompile.start(target, *args)   # target(*args) -> (fn, example, chunk_size, name)
 """
 
@@ -16,7 +16,8 @@ from collections.abc import Callable
 
 import jax
 
-from . import programs, sharding
+from . import _programs as programs
+from . import _sharding as sharding
 
 
 def start(target: Callable, *args, padding_mask: bool = False):
@@ -33,7 +34,7 @@ def start(target: Callable, *args, padding_mask: bool = False):
     Why a process: XLA compiles one program at a time per process, so a big program
     compiling in a background thread makes every small program the main thread needs
     meanwhile wait (seconds each, a core idle). The other process
-    (`jaxswing.precompile_worker`) runs `target(*args)` itself, so `target` must be a
+    (`jaxswing.runtime._precompile_worker`) runs `target(*args)` itself, so `target` must be a
     module-level function and `args` picklable; it has this process's XLA flags, JAX
     settings and devices, so it writes the files this process reads. Without a compilation
     cache and a `programs` folder, without a name, or with several JAX processes, the
@@ -144,7 +145,7 @@ def _run_compile_process(job, root):
         env["PYTHONPATH"] = os.pathsep.join(p for p in (root, env.get("PYTHONPATH")) if p)
         env["XLA_PYTHON_CLIENT_PREALLOCATE"] = "false"  # an accelerator's memory stays ours
         proc = subprocess.Popen(
-            [sys.executable, "-m", "jaxswing.precompile_worker", job_path],
+            [sys.executable, "-m", "jaxswing.runtime._precompile_worker", job_path],
             stdin=subprocess.DEVNULL,
             stdout=subprocess.DEVNULL,
             stderr=subprocess.PIPE,

@@ -64,7 +64,7 @@ from pathlib import Path
 import numpy as np
 from scipy import signal
 
-from . import paper
+from hardware_analysis import paper
 
 MUSCLES = ("rf", "bf")
 MUSCLE_NAMES = {"rf": "rectus femoris", "bf": "biceps femoris"}

@@ -1,7 +1,7 @@
 """The process `precompile.start` starts: trace and compile one program into the
 `programs` folder and the compilation cache, for the process that asked to read back.
 
-    python -m jaxswing.precompile_worker JOB.pkl
+    python -m jaxswing.runtime._precompile_worker JOB.pkl
 
 JOB.pkl holds the target ("module:function"), its arguments, and the JAX settings, programs
 folder and device count of the process that asked.
@@ -22,7 +22,8 @@ def main(job_path):
 
     for name, value in job["config"].items():
         jax.config.update(name, value)
-    from jaxswing import programs, sharding
+    from . import _programs as programs
+    from . import _sharding as sharding
 
     if jax.device_count() != job["device_count"]:
         sys.exit(f"{jax.device_count()} devices here, {job['device_count']} in the caller")

@@ -7,15 +7,15 @@ import math
 
 import numpy as np
 
-from . import __version__, plots
-from .costs import REGULARISATION, SMOOTHING
-from .nlp import SolverOptions
-from .params import LegParams, natural_frequency, swing_task
-from .solve import DiscreteConfig, pendulum_problem, solve_pendulum
+from .._version import __version__
+from ..models import LegParams, natural_frequency, swing_task
+from ..nlp import SolverOptions
+from ..problems import REGULARISATION, SMOOTHING, DiscreteConfig, pendulum_problem, solve_pendulum
+from . import _plots as plots
 
 FULL_CONFIG = DiscreteConfig()
 # The smoke run solves fewer problems on the same discretisation, so that it runs the default
-# run's compiled programs (same block shapes, sharding.map_in_chunks) from the cache.
+# run's compiled programs (same block shapes, runtime.map_in_chunks) from the cache.
 SMOKE_CONFIG = FULL_CONFIG
 
 
@@ -117,7 +117,7 @@ SMOKE_WEIGHTS = (0.99, 0.995)
 
 def calibration_stage(freqs, progress):
     """Calibrated PID gains per frequency: (models batched over freqs, summary entries)."""
-    from .leg import calibrate
+    from ..problems import calibrate
 
     progress(f"calibration: PID gains for {len(freqs)} frequencies (compile included)")
     models, rep = calibrate(list(freqs))
@@ -152,8 +152,8 @@ def muscle_stage(freqs, out, smoke, progress):
     """Calibration, then eq. 3 over weights × work modes × frequencies in one call."""
     import jax
 
-    from .assist import DEFAULT_W, WEIGHTS, assisted_swing, solve_eq3
-    from .leg import muscle_states
+    from ..models import muscle_states
+    from ..problems import DEFAULT_W, WEIGHTS, assisted_swing, solve_eq3
 
     models, calibration = calibration_stage(freqs, progress)
     weights = sorted(set(SMOKE_WEIGHTS if smoke else WEIGHTS) | {DEFAULT_W})

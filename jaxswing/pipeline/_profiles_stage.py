@@ -14,16 +14,34 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import paper, plots
-from .assist import DEFAULT_W, assisted_swing, solve_eq3, unassisted_scale
-from .export import default_limits, export_profile, profile_document, profile_name
-from .families import family_torque
-from .fit import fit_trajectories
-from .leg import calibrate
-from .params import natural_frequency
-from .reoptimise import SMOOTHING_DEG, reoptimise
-from .solve import pendulum_problem, solve_pendulum, trajectory_of
-from .validate import N_SUBJECTS, paired_significance, perturbed_subjects, population_rms_bio_torque
+from hardware_analysis import paper
+
+from ..models import natural_frequency
+from ..problems import (
+    DEFAULT_W,
+    assisted_swing,
+    calibrate,
+    pendulum_problem,
+    solve_eq3,
+    solve_pendulum,
+    trajectory_of,
+    unassisted_scale,
+)
+from ..profiles import (
+    N_SUBJECTS,
+    SMOOTHING_DEG,
+    default_limits,
+    export_profile,
+    family_torque,
+    fit_trajectories,
+    paired_significance,
+    perturbed_subjects,
+    population_rms_bio_torque,
+    profile_document,
+    profile_name,
+    reoptimise,
+)
+from . import _plots as plots
 
 SOURCES = {"rms": ("pendulum", "rms"), "pkk": ("pendulum", "peak"), "dismm": ("muscle", "eq3")}
 FAMILY_OF = {"RMS": "rms", "PKK": "pkk", "DISMM": "dismm"}

@@ -9,7 +9,7 @@ entry), its leading axis split over a one-axis `jax.sharding.Mesh` ("batch") wit
 each device's while loops stop when *its* problems have converged, with no cross-device
 traffic), and the padding dropped from the result. On one device it is the plain call.
 
-    from jaxswing import sharding
+    from . import _sharding as sharding
     res = sharding.shard_map_batch(batch_solver(config, options), batch)
 
 Results are identical to the unsharded call: the problems are independent and every device
@@ -35,7 +35,8 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
-from . import precompile, programs
+from . import _precompile as precompile
+from . import _programs as programs
 
 AXIS = "batch"
 

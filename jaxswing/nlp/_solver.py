@@ -60,7 +60,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .simulate import RK4_A, RK4_B, rk4_stages, rk4_steps
+from .._float64 import require_float64
+from ..models import RK4_A, RK4_B, rk4_stages, rk4_steps
 
 
 @dataclasses.dataclass(frozen=True)
@@ -265,6 +266,7 @@ def solve(
 
     **Returns:** an `NLPResult`.
     """
+    require_float64("solve")
     return _solve_from(problem, z0, params, options, ineq_active)
 
 
@@ -551,6 +553,7 @@ def solve_batch(
 
     **Returns:** an `NLPResult` with the leading axis q, in the rows' order.
     """
+    require_float64("solve_batch")
     q = z0.shape[0]
     lanes = max(1, min(default_lanes() if lanes is None else lanes, q))
     masked = ineq_active is not None

@@ -23,8 +23,8 @@ import numpy as np
 from hardware_bridge.errors import BadInputError
 from hardware_bridge.profile import SCHEMA_ID, Profile, swing_of, validate_profile
 
-from . import __version__
-from .families import (
+from .._version import __version__
+from ._families import (
     FAMILIES,
     MOTOR_MAX_TORQUE_NM,
     TORQUE_NAMES,

@@ -11,7 +11,7 @@ which is ∫ (τ_family(θ(t)) − u(t))² dt over the swing, exactly, for a ZOH
 backward (ω < 0) get weight 0 by default: the family acts on the forward swing only.
 
 **Method.** Levenberg–Marquardt in the unconstrained coordinates of
-[`jaxswing.families.from_unconstrained`][] (so bounds, ordered locations and the positive-work
+[`jaxswing.profiles.from_unconstrained`][] (so bounds, ordered locations and the positive-work
 constraint hold at every iterate), Jacobians by forward-mode AD, a fixed number of iterations,
 `vmap`ped over several starts and over a batch of fits, keeping the best start of each. Why LM:
 the problem is a small (3–6 parameter), over-determined nonlinear least-squares problem, where
@@ -32,8 +32,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import sharding
-from .families import (
+from .. import runtime
+from .._float64 import require_float64
+from ._families import (
     LOCATION_NAMES,
     FamilyBounds,
     family_torque,
@@ -80,7 +81,7 @@ def trajectory_fit_data(trajectory, forward_only: bool = True):
 
     **Arguments:**
 
-    - `trajectory`: a `jaxswing.simulate.Trajectory` (state[..., 0] = θ in rad, state[..., 1]
+    - `trajectory`: a `jaxswing.models.Trajectory` (state[..., 0] = θ in rad, state[..., 1]
       = ω in rad/s; any model whose state starts with (θ, ω)).
     - `forward_only`: give zero weight where ω < −1e-9 rad/s (moving backward; the tolerance
       only ignores round-off at the rest points).
@@ -167,7 +168,7 @@ def _levenberg_marquardt(residual, z0, iterations):
     return z, c
 
 
-# Data sets per device and block (`sharding.map_in_chunks`): a sweep's 8 per family in one
+# Data sets per device and block (`runtime.map_in_chunks`): a sweep's 8 per family in one
 # block over two devices, a smoke run's 4 on the same program.
 FIT_CHUNK = 4
 
@@ -226,6 +227,7 @@ def fit_families(
 
     **Returns:** a list of B [`FitResult`][]s.
     """
+    require_float64("fit_families")
     angle_deg = jnp.atleast_2d(jnp.asarray(angle_deg, dtype=float))
     torque_nm = jnp.atleast_2d(jnp.asarray(torque_nm, dtype=float))
     if weights is None:
@@ -239,7 +241,7 @@ def fit_families(
         )
     if not np.all(np.asarray(jnp.sum(weights, axis=1)) > 0):
         raise ValueError("every data set needs some positive weight")
-    out = sharding.map_in_chunks(
+    out = runtime.map_in_chunks(
         _batch_fitter(family, options),
         (angle_deg, torque_nm, weights, jnp.asarray(pw, float)),
         FIT_CHUNK,
@@ -291,7 +293,7 @@ def fit_trajectories(
 
     **Arguments:**
 
-    - `trajectories`: a list of `Trajectory`s (e.g. `jaxswing.solve.trajectory_of(u, problem)`).
+    - `trajectories`: a list of `Trajectory`s (e.g. `jaxswing.problems.trajectory_of(u, problem)`).
     - `positive_work`: one bool per trajectory.
     - `forward_only`: see [`trajectory_fit_data`][].
 
@@ -312,14 +314,3 @@ def fit_trajectory(
     """Fit a family to one optimal trajectory ([`fit_trajectories`][] with one)."""
     (result,) = fit_trajectories(family, [trajectory], [positive_work], options, forward_only)
     return result
-
-
-__all__ = [
-    "FitOptions",
-    "FitResult",
-    "fit_families",
-    "fit_family",
-    "fit_trajectories",
-    "fit_trajectory",
-    "trajectory_fit_data",
-]

@@ -1,0 +1,18 @@
+"""The sweep's stages (pendulum → muscle → profiles), its figures, tables and report; run by
+`sweeps/freq_weight.py`. The top of the import graph: it may import every other subpackage,
+and nothing imports it.
+"""
+
+from ._plots import wait as wait_for_figures
+from ._profiles_stage import run as profiles_stage
+from ._profiles_stage import write_report
+from ._stages import header, muscle_stage, pendulum_stage
+
+__all__ = [
+    "header",
+    "muscle_stage",
+    "pendulum_stage",
+    "profiles_stage",
+    "wait_for_figures",
+    "write_report",
+]
