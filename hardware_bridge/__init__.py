@@ -24,6 +24,8 @@ from hardware_bridge.profile import (
     validate_profile,
 )
 
+__version__ = "0.2.0"
+
 __all__ = [
     "ENTER_MOTOR_MODE",
     "EXIT_MOTOR_MODE",
@@ -33,6 +35,7 @@ __all__ = [
     "Ak70Reply",
     "BadInputError",
     "Profile",
+    "__version__",
     "evaluate_profile",
     "load_profile",
     "load_schema",
