@@ -4,7 +4,9 @@ Layout (DESIGN §7, standard 11-bit ids, frames addressed to the motor's CAN id)
 
 - command: `P[15:8] P[7:0] V[11:4] V[3:0]|Kp[11:8] Kp[7:0] Kd[11:4] Kd[3:0]|T[11:8] T[7:0]`
   (position 16 bits, velocity, Kp, Kd and torque 12 bits each, big-endian bit fields);
-- reply: `[motor id] P[15:8] P[7:0] V[11:4] V[3:0]|T[11:8] T[7:0] [temperature] [error]`;
+- reply: `[motor id] P[15:8] P[7:0] V[11:4] V[3:0]|T[11:8] T[7:0] [temperature] [error]`; some
+  firmware sends only the first 6 bytes (no temperature, no error code): the motor config's
+  `firmware.reply_bytes` says which;
 - special frames: `FF×7 FC` enter motor mode, `FF×7 FD` exit motor mode, `FF×7 FE` set zero.
 
 **Rounding convention.** A value x is first clamped to its range [lo, hi], then encoded as
@@ -58,14 +60,18 @@ class Ak70Command:
 
 @dataclasses.dataclass(frozen=True)
 class Ak70Reply:
-    """One decoded MIT-mode reply. `error_code` 0 is no error; anything else is a fault."""
+    """One decoded MIT-mode reply. `error_code` 0 is no error; anything else is a fault.
+
+    A 6-byte reply carries neither: `temperature_c` and `error_code` are then None (not reported,
+    which is not the same as 0 °C or "no error").
+    """
 
     motor_id: int
     position_rad: float
     velocity_rad_s: float
     torque_nm: float
-    temperature_c: float
-    error_code: int
+    temperature_c: float | None
+    error_code: int | None
 
 
 def _limits(limits: Ak70Limits | None) -> Ak70Limits:
@@ -163,8 +169,11 @@ def pack_reply(
     temperature_c: float,
     error_code: int = 0,
     limits: Ak70Limits | None = None,
+    reply_bytes: int = 8,
 ) -> bytes:
-    """Encode a reply as the motor sends it (used by the simulated motor and by tests)."""
+    """Encode a reply as the motor sends it (used by the simulated motor and by tests).
+
+    `reply_bytes=6` drops the temperature and error bytes, as some firmware does."""
     lim = _limits(limits)
     p = float_to_uint(position_rad, lim.position_rad, POSITION_BITS)
     v = float_to_uint(velocity_rad_s, lim.velocity_rad_s, VELOCITY_BITS)
@@ -181,20 +190,21 @@ def pack_reply(
             temp,
             error_code & 0xFF,
         )
-    )
+    )[:reply_bytes]
 
 
-def unpack_reply(data: bytes, limits: Ak70Limits | None = None) -> Ak70Reply:
+def unpack_reply(data: bytes, limits: Ak70Limits | None = None, reply_bytes: int = 8) -> Ak70Reply:
     """Decode an MIT-mode reply.
 
-    **Arguments:** the 8 data bytes of the frame; `limits` from the motor config.
+    **Arguments:** the data bytes of the frame; `limits` from the motor config; `reply_bytes`
+    the length this firmware sends (8, or 6 without temperature and error code).
 
     **Returns:** an `Ak70Reply`. Any motor id is decoded (the caller decides whether the frame is
-    its motor's); a frame of the wrong length raises `FrameError`.
+    its motor's); a frame of another length raises `FrameError`.
     """
     data = bytes(data)
-    if len(data) != 8:
-        raise FrameError(f"reply frame must have 8 data bytes, got {len(data)}")
+    if reply_bytes not in (6, 8) or len(data) != reply_bytes:
+        raise FrameError(f"reply frame must have {reply_bytes} data bytes, got {len(data)}")
     lim = _limits(limits)
     p = (data[1] << 8) | data[2]
     v = (data[3] << 4) | (data[4] >> 4)
@@ -204,8 +214,8 @@ def unpack_reply(data: bytes, limits: Ak70Limits | None = None) -> Ak70Reply:
         position_rad=uint_to_float(p, lim.position_rad, POSITION_BITS),
         velocity_rad_s=uint_to_float(v, lim.velocity_rad_s, VELOCITY_BITS),
         torque_nm=uint_to_float(t, lim.torque_nm, TORQUE_BITS),
-        temperature_c=float(data[6]) - lim.temperature_offset_c,
-        error_code=data[7],
+        temperature_c=float(data[6]) - lim.temperature_offset_c if len(data) == 8 else None,
+        error_code=data[7] if len(data) == 8 else None,
     )
 
 

@@ -230,7 +230,7 @@ def _validate(doc, motor_max_torque_nm) -> Profile:
             raise BadInputError(
                 f"params.{name}",
                 f"|torque| {abs(value)} N*m exceeds the motor's "
-                f"torque range (±{motor_max_torque_nm} N*m)",
+                f"torque limit (±{motor_max_torque_nm:g} N*m: its range or peak-torque cap)",
             )
         if doc["positive_work"] and value < 0:
             raise BadInputError(

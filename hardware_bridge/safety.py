@@ -10,23 +10,36 @@ order a trip is named when several fire at once:
 5. `non-finite` — an angle or torque request that is NaN/inf;
 6. `encoder-jump` — the angle moved further between two samples than the leg can
    (`max_angle_step_deg` + `max_angular_speed_deg_s`·dt);
-7. `angle-out-of-range` — the angle left the profile's window [angle_min_deg, angle_max_deg];
-8. `loop-overrun` — this cycle started more than `max_lateness_s` after its tick.
+7. `angle-out-of-range` — the angle left the window [angle_min_deg, angle_max_deg];
+8. `over-speed` — the motor reports a joint speed above `max_speed_deg_s`;
+9. `frozen-reply` — replies keep arriving but have not changed by one bit for `frozen_reply_s`
+   while torque was commanded (a firmware or bus fault that replays a stale frame: the
+   watchdog cannot see it, since the replies are fresh);
+10. `loop-overrun` — this cycle started more than `max_lateness_s` after its tick.
 
-The shell adds `send-failure`, `receive-failure`, `encoder-fault` and `internal-error` via `trip`.
-Every trip latches: from then on the command is zero, whatever the inputs.
+The shell adds `send-failure`, `receive-failure`, `encoder-fault`, `signal`, the start-up checks
+(`startup.py`) and `internal-error` via `trip`. Every trip latches: from then on the command is
+zero, whatever the inputs.
 
 Without a trip the command is the request, but zero outside FORWARD, clamped to
-±`max_torque_nm` (the lower of the motor range, the profile limit and `--max-torque`), and rate
-limited: its magnitude grows by at most `max_torque_rate_nm_s / rate_hz` per cycle, and a sign
-change goes through zero. Moving toward zero is never delayed — releasing is the safe direction,
-and a trip must reach zero within the cycle.
+±`max_torque_nm` (the lowest of the motor range, the config's peak-torque cap, the profile limit
+and `--max-torque`), rate limited (its magnitude grows by at most `max_torque_rate_nm_s / rate_hz`
+per cycle, and a sign change goes through zero), and held under the continuous-torque (I²t)
+limit (`i2t.py`). Moving toward zero is never delayed — releasing is the safe direction, and a
+trip must reach zero within the cycle.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+
+from hardware_bridge.i2t import (
+    ContinuousTorqueLimit,
+    ContinuousTorqueState,
+    account,
+    limit_torque,
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -55,6 +68,9 @@ class SafetyLimits:
     max_angle_step_deg: float = 5.0
     max_angular_speed_deg_s: float = 1500.0
     max_lateness_s: float = 0.05
+    max_speed_deg_s: float = math.inf  # the motor's reported joint speed
+    frozen_reply_s: float = 0.1
+    continuous: ContinuousTorqueLimit | None = None  # I²t; None: no limit
 
     @property
     def max_step_nm(self) -> float:
@@ -71,11 +87,13 @@ class SafetyInputs:
     angle_deg: float | None  # None: no angle sample yet
     sample_t_s: float  # time of the angle sample (monotonic)
     reply_age_s: float  # age of the newest motor reply (inf if none)
-    motor_error_code: int = 0
+    motor_error_code: int | None = 0  # None: the firmware does not report one
     motor_error_text: str = ""
-    temperature_c: float = 0.0
+    temperature_c: float | None = 0.0  # None: the firmware does not report it
     lateness_s: float = 0.0
     estop: str | None = None  # reason, if an e-stop input is active
+    motor_velocity_deg_s: float | None = None  # joint speed in the motor's reply
+    reply_unchanged_s: float = 0.0  # how long the reply's bytes have stayed identical
 
 
 @dataclasses.dataclass(frozen=True)
@@ -84,6 +102,8 @@ class SafetyState:
     torque_nm: float = 0.0  # last commanded torque
     last_angle_deg: float | None = None
     last_sample_t_s: float | None = None
+    torque_on_cycles: int = 0  # consecutive cycles with non-zero torque commanded
+    thermal: ContinuousTorqueState = ContinuousTorqueState()  # noqa: RUF009 - frozen, immutable
 
 
 def trip(state: SafetyState, fault: Fault) -> SafetyState:
@@ -111,10 +131,10 @@ def check_inputs(state: SafetyState, inputs: SafetyInputs, limits: SafetyLimits)
     """The first fault among the inputs, or None."""
     if inputs.estop:
         return Fault("estop", f"emergency stop ({inputs.estop})")
-    if inputs.motor_error_code != 0:
+    if inputs.motor_error_code:
         text = f" ({inputs.motor_error_text})" if inputs.motor_error_text else ""
         return Fault("motor-error", f"motor reported error code {inputs.motor_error_code}{text}")
-    if not inputs.temperature_c <= limits.temperature_limit_c:
+    if inputs.temperature_c is not None and not inputs.temperature_c <= limits.temperature_limit_c:
         return Fault(
             "over-temperature",
             f"motor temperature {inputs.temperature_c:.0f} C above "
@@ -148,6 +168,19 @@ def check_inputs(state: SafetyState, inputs: SafetyInputs, limits: SafetyLimits)
             f"angle {angle:.2f} deg outside the window "
             f"[{limits.angle_min_deg}, {limits.angle_max_deg}] deg",
         )
+    speed = inputs.motor_velocity_deg_s
+    if speed is not None and not abs(speed) <= limits.max_speed_deg_s:
+        return Fault(
+            "over-speed",
+            f"motor reports {speed:.0f} deg/s, beyond the limit {limits.max_speed_deg_s:g} deg/s",
+        )
+    torque_on_s = state.torque_on_cycles / limits.rate_hz
+    if min(torque_on_s, inputs.reply_unchanged_s) >= limits.frozen_reply_s:
+        return Fault(
+            "frozen-reply",
+            f"replies identical for {inputs.reply_unchanged_s * 1e3:.0f} ms while torque was "
+            f"commanded (limit {limits.frozen_reply_s * 1e3:.0f} ms)",
+        )
     if inputs.lateness_s > limits.max_lateness_s:
         return Fault(
             "loop-overrun",
@@ -161,13 +194,39 @@ def supervise(
     state: SafetyState, inputs: SafetyInputs, limits: SafetyLimits
 ) -> tuple[SafetyState, float]:
     """One cycle of supervision: (next state, torque to command in N·m)."""
+    if state.fault is None:
+        fault = check_inputs(state, inputs, limits)
+        if fault is not None:
+            state = trip(state, fault)
     if state.fault is not None:
-        return dataclasses.replace(state, torque_nm=0.0), 0.0
-    fault = check_inputs(state, inputs, limits)
-    if fault is not None:
-        return trip(state, fault), 0.0
+        return _zero(state, limits), 0.0
     request = inputs.torque_request_nm if inputs.forward else 0.0
     torque = rate_limit(
         state.torque_nm, clamp_torque(request, limits.max_torque_nm), limits.max_step_nm
     )
-    return SafetyState(None, torque, inputs.angle_deg, inputs.sample_t_s), torque
+    thermal = state.thermal
+    if limits.continuous is not None:
+        thermal, torque = limit_torque(thermal, torque, limits.continuous)
+    return (
+        SafetyState(
+            None,
+            torque,
+            inputs.angle_deg,
+            inputs.sample_t_s,
+            state.torque_on_cycles + 1 if torque != 0.0 else 0,
+            thermal,
+        ),
+        torque,
+    )
+
+
+def _zero(state: SafetyState, limits: SafetyLimits) -> SafetyState:
+    thermal = state.thermal
+    if limits.continuous is not None:
+        thermal = account(thermal, 0.0, limits.continuous)
+    return dataclasses.replace(state, torque_nm=0.0, torque_on_cycles=0, thermal=thermal)
+
+
+def command_zero(state: SafetyState, limits: SafetyLimits) -> SafetyState:
+    """The state after a cycle in which the shell commanded zero (a stop, the start-up checks)."""
+    return _zero(state, limits)
