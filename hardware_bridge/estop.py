@@ -4,8 +4,13 @@
   pin and GND; the pin's internal pull-up holds it LOW while the contact is closed. Pressing the
   button — or a cut wire, or a loose connector — lets the pin go HIGH and trips. `RPi.GPIO` is
   imported only when this option is given (on a Pi 5 install `rpi-lgpio`, which provides it).
-- **Signals** (everywhere on POSIX): `SIGUSR1` (`kill -USR1 <pid>`) or `SIGQUIT` — the Ctrl-\\ key
-  in the terminal. (Ctrl-C, SIGINT, is the *clean* stop: zero torque and exit status 0.)
+- **Signal** (everywhere on POSIX): `SIGUSR1` (`kill -USR1 <pid>`), for a watchdog script or a
+  second terminal. (Ctrl-\\, SIGQUIT, also trips, as `signal`: see `loop.StopRequest`. Ctrl-C,
+  SIGINT, is the *clean* stop: zero torque and exit status 0.)
+
+These are the software layer. The first layer is hardware: an e-stop that cuts motor power,
+and the motor firmware's own CAN timeout (see the README), because neither needs this process
+to be alive.
 - **File** (`--estop-file PATH`): trips as soon as the file exists (`touch PATH` from another
   shell or a watchdog script).
 """
@@ -45,7 +50,7 @@ class EStop:
     def install(self) -> None:
         if not self.use_signals:
             return
-        for name in ("SIGUSR1", "SIGQUIT"):
+        for name in ("SIGUSR1",):
             sig = getattr(signal, name, None)
             if sig is not None:
                 self._previous_handlers[sig] = signal.signal(sig, self._on_signal)

@@ -9,8 +9,15 @@ the rest, because sleep wake-ups are late by 0.1–1 ms on a busy machine. A cyc
 counts as an overrun; when the loop falls a whole period behind, the missed ticks are skipped (and
 counted) rather than run in a burst. Lateness beyond `SafetyLimits.max_lateness_s` trips.
 
-SIGINT (Ctrl-C) and SIGTERM end the run cleanly: the cycle that sees the request commands zero
-torque, the caller then disables the motor (zero torque again, exit motor mode) — exit status 0.
+The first `startup.check_s` seconds command zero torque and run the start-up checks
+(`startup.py`); assistance then ramps in linearly over `ramp_s` (`transparent` keeps it at zero
+for the whole run: the unpowered baseline, or a dry run of everything else).
+
+Every way out goes through the same path: the cycle that sees it commands zero torque, the caller
+then disables the motor (zero torque again, exit motor mode) and flushes the log. SIGINT (Ctrl-C)
+and SIGTERM are a clean end (exit status 0). SIGHUP (the terminal or SSH session went away),
+SIGTSTP (Ctrl-Z: a stopped process would leave the motor holding its last torque) and SIGQUIT
+(Ctrl-\\) are trips (`signal`, exit status 3).
 """
 
 from __future__ import annotations
@@ -25,8 +32,24 @@ import can
 from hardware_bridge.encoder import EncoderError
 from hardware_bridge.fsm import SwingParams, SwingPhase, SwingState, step_swing
 from hardware_bridge.profile import Profile, evaluate_profile
-from hardware_bridge.safety import Fault, SafetyInputs, SafetyLimits, SafetyState, supervise, trip
+from hardware_bridge.safety import (
+    Fault,
+    SafetyInputs,
+    SafetyLimits,
+    SafetyState,
+    command_zero,
+    supervise,
+    trip,
+)
+from hardware_bridge.startup import StartupExpectations, check_reply_rate, check_start_sample
 from hardware_bridge.velocity import DEFAULT_CUTOFF_HZ, VelocityState, step_velocity
+
+CLEAN_SIGNALS = ("SIGINT", "SIGTERM")
+TRIP_SIGNALS = {
+    "SIGHUP": "the terminal hung up (SSH session dropped?)",
+    "SIGTSTP": "Ctrl-Z: a stopped bridge would leave the motor holding its torque",
+    "SIGQUIT": "Ctrl-\\ pressed",
+}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -37,6 +60,19 @@ class LoopSettings:
     swing: SwingParams = dataclasses.field(default_factory=SwingParams)
     overrun_fraction: float = 0.5  # a cycle later than this fraction of a period is an overrun
     spin_s: float = 0.0002  # busy-wait the last 0.2 ms before a tick: sleep wake-ups are coarse
+    startup: StartupExpectations | None = None  # None: no start-up checks (unit tests)
+    ramp_s: float = 0.0  # assistance grows linearly from 0 to 1 over this, after the checks
+    transparent: bool = False  # zero torque throughout (every check still runs)
+    torque_constant_correction: float = 1.0  # measured torque = firmware estimate x this
+
+    def assistance(self, t_s: float) -> float:
+        """The fraction of the profile's torque to request at `t_s` (s since the loop start)."""
+        if self.transparent:
+            return 0.0
+        begin = 0.0 if self.startup is None else self.startup.check_s
+        if t_s < begin:
+            return 0.0
+        return 1.0 if self.ramp_s <= 0.0 else min(1.0, (t_s - begin) / self.ramp_s)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -57,22 +93,42 @@ class LoopResult:
 
 
 class StopRequest:
-    """SIGINT/SIGTERM set `reason`; the loop ends at the start of its next cycle."""
+    """SIGINT/SIGTERM set `reason` (a clean stop); SIGHUP, SIGTSTP and SIGQUIT set `trip_reason`.
+    The loop ends at its next cycle either way, commanding zero torque."""
 
     def __init__(self):
         self.reason: str | None = None
+        self.trip_reason: str | None = None
         self._previous = {}
 
     def request(self, reason: str) -> None:
         if self.reason is None:
             self.reason = reason
 
+    def request_trip(self, reason: str) -> None:
+        if self.trip_reason is None:
+            self.trip_reason = reason
+
+    @property
+    def any(self) -> bool:
+        return self.reason is not None or self.trip_reason is not None
+
+    @property
+    def fault(self) -> Fault | None:
+        return None if self.trip_reason is None else Fault("signal", self.trip_reason)
+
     def _on_signal(self, signum, frame) -> None:
-        self.request(signal.Signals(signum).name)
+        name = signal.Signals(signum).name
+        if name in TRIP_SIGNALS:
+            self.request_trip(f"{name}: {TRIP_SIGNALS[name]}")
+        else:
+            self.request(name)
 
     def install(self) -> None:
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            self._previous[sig] = signal.signal(sig, self._on_signal)
+        for name in (*CLEAN_SIGNALS, *TRIP_SIGNALS):
+            sig = getattr(signal, name, None)
+            if sig is not None:
+                self._previous[sig] = signal.signal(sig, self._on_signal)
 
     def restore(self) -> None:
         for sig, handler in self._previous.items():
@@ -101,6 +157,11 @@ def run_loop(
     period = 1.0 / settings.rate_hz
     overrun_bound = settings.overrun_fraction * period
     describe_error = motor.config.describe_error
+    correction = settings.torque_constant_correction
+    startup = settings.startup
+    startup_pending = startup is not None
+    startup_commands = 0
+    startup_replies0 = motor.replies
 
     velocity = VelocityState()
     swing = SwingState()
@@ -145,34 +206,50 @@ def run_loop(
         request = 0.0
         if forward and angle is not None and math.isfinite(angle):
             request = float(evaluate_profile(profile, angle))
+        request *= settings.assistance(t_s)
         reply = motor.latest
+        reply_age_s = motor.reply_age_s(now)
         inputs = SafetyInputs(
             torque_request_nm=request,
             forward=forward,
             angle_deg=angle,
             sample_t_s=math.nan if sample is None else sample.t_s,
-            reply_age_s=motor.reply_age_s(now),
+            reply_age_s=reply_age_s,
             motor_error_code=0 if reply is None else reply.error_code,
             motor_error_text=""
-            if reply is None or reply.error_code == 0
+            if reply is None or not reply.error_code
             else describe_error(reply.error_code),
             temperature_c=0.0 if reply is None else reply.temperature_c,
             lateness_s=lateness,
             estop=estop.poll(),
+            motor_velocity_deg_s=None
+            if reply is None
+            else direction * math.degrees(reply.velocity_rad_s),
+            reply_unchanged_s=motor.reply_unchanged_s(now),
         )
+        if startup_pending and reply is not None:
+            # Before the supervisor, so that a start-up refusal is named as such.
+            shell_fault = shell_fault or check_start_sample(angle, reply.temperature_c, startup)
+            if t_s >= startup.check_s:
+                startup_pending = False
+                replies = motor.replies - startup_replies0
+                shell_fault = shell_fault or check_reply_rate(startup_commands, replies, startup)
+        shell_fault = shell_fault or stop.fault
         if shell_fault is not None:
             safety = trip(safety, shell_fault)
         safety, torque = supervise(safety, inputs, limits)
         stopping = stop.reason is not None
         if stopping and safety.fault is None:
             torque = 0.0
-            safety = dataclasses.replace(safety, torque_nm=0.0)
+            safety = command_zero(safety, limits)
         try:
             motor.send_torque(direction * torque)
         except (can.CanError, OSError) as exc:
             safety = trip(safety, Fault("send-failure", f"torque command not sent: {exc}"))
             torque = 0.0
-        measured = None if reply is None else direction * reply.torque_nm
+        if startup_pending:
+            startup_commands += 1
+        measured = None if reply is None else direction * reply.torque_nm * correction
         log.write(
             t_s,
             angle,
@@ -181,6 +258,10 @@ def run_loop(
             torque,
             measured,
             "" if safety.fault is None else str(safety.fault),
+            temperature_c=None if reply is None else reply.temperature_c,
+            error_code=None if reply is None else reply.error_code,
+            reply_age_ms=max(reply_age_s, 0.0) * 1e3 if math.isfinite(reply_age_s) else None,
+            lateness_ms=lateness * 1e3,
         )
         cycles += 1
         work = clock() - now

@@ -19,7 +19,17 @@ Fault injection, `--sim-fault KIND@SECONDS` (seconds after enter-motor-mode):
 - `angle-out-of-range`: the reported angle drifts away at 1000 deg/s (not a jump);
 - `encoder-jump`: the reported angle jumps by +20°;
 - `send-failure`: one `send` of the bridge's bus raises `can.CanOperationError` (like ENOBUFS);
+- `bus-off`: from then on *every* `send` raises (the controller went bus-off, the adapter was
+  unplugged): not even zero torque or exit motor mode can reach the motor;
+- `frozen`: replies keep coming but repeat the last one, byte for byte;
 - `estop`: the emergency stop fires (SIGUSR1 to this process, the real signal path).
+
+The motor itself is not ideal, so that the measured torque is not a copy of the command: the
+torque follows the command through a first-order lag (`torque_lag_s`, 1 ms by default), the
+gearbox has Coulomb and viscous friction (`friction_nm`, `viscous_nm_s_rad`), and the real torque
+constant differs from the firmware's by `torque_constant_error` (+5 %): the reply reports the
+firmware's estimate (the lagged command), while the leg gets (1 + error) times it, less friction.
+`reply_bytes=6` sends the short reply (no temperature, no error) of some firmware.
 
 Clock, `--sim-clock`: `wall` (default) runs at the set rate in real time, as on the Pi;
 `simulated` runs the same loop on `SimulatedClock`, where time moves only by the loop's waits and
@@ -50,6 +60,8 @@ FAULT_KINDS = (
     "encoder-jump",
     "send-failure",
     "estop",
+    "bus-off",
+    "frozen",
 )
 SIM_MOTOR_ERROR_CODE = 2  # "over current" in the AK70-10 table
 
@@ -74,6 +86,18 @@ def parse_sim_fault(text: str) -> SimFault:
     if not (math.isfinite(at_s) and at_s >= 0.0):
         raise BadInputError("--sim-fault", f"{text!r}: expected KIND@SECONDS with SECONDS >= 0")
     return SimFault(kind, at_s)
+
+
+@dataclasses.dataclass(frozen=True)
+class MotorModelParams:
+    """How the simulated motor differs from an ideal torque source."""
+
+    torque_lag_s: float = 0.001
+    friction_nm: float = 0.1  # Coulomb, at the output
+    viscous_nm_s_rad: float = 0.02
+    torque_constant_error: float = 0.05  # real / firmware torque constant − 1
+    reply_bytes: int = 8
+    temperature_c: float = 35.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -162,11 +186,12 @@ class SimulatedAk70:
         plant: LegPlant,
         faults=(),
         latency_s: float = 0.0003,
-        temperature_c: float = 35.0,
+        temperature_c: float | None = None,
         reply_arbitration_id: int = 0,
         on_estop=None,
         clock=time.monotonic,
         threaded: bool = True,
+        model: MotorModelParams = MotorModelParams(),
     ):
         self.bus = can.Bus(interface="virtual", channel=channel)
         self.motor_id = motor_id
@@ -175,7 +200,10 @@ class SimulatedAk70:
         self.plant = plant
         self.faults = tuple(faults)
         self.latency_s = latency_s
-        self.temperature_c = temperature_c
+        self.model = model
+        self.temperature_c = model.temperature_c if temperature_c is None else temperature_c
+        self.firmware_torque_nm = 0.0  # the lagged command: what the firmware believes it applies
+        self._frozen_data = None
         self.reply_arbitration_id = reply_arbitration_id
         self.on_estop = on_estop
         self.clock = clock
@@ -258,22 +286,37 @@ class SimulatedAk70:
                 return True
         return False
 
+    def _target_torque_nm(self) -> float:
+        if not self.motor_mode:
+            return 0.0
+        c = self.command
+        pos = self.plant.theta_rad * self.config.direction - self.position_offset_rad
+        vel = self.plant.omega_rad_s * self.config.direction
+        target = c.kp * (c.position_rad - pos) + c.kd * (c.velocity_rad_s - vel) + c.torque_nm
+        return min(max(target, self.limits.torque_nm.lo), self.limits.torque_nm.hi)
+
     def _advance_plant(self, now: float) -> None:
         if self.t_plant0 is None:
             self.t_plant0 = now
-        motor_torque = 0.0
-        if self.motor_mode:
-            c = self.command
-            pos = self.plant.theta_rad * self.config.direction - self.position_offset_rad
-            vel = self.plant.omega_rad_s * self.config.direction
-            motor_torque = (
-                c.kp * (c.position_rad - pos) + c.kd * (c.velocity_rad_s - vel) + c.torque_nm
+        m, plant = self.model, self.plant
+        t_to = now - self.t_plant0
+        while plant.t_s < t_to:
+            h = min(plant.p.substep_s, t_to - plant.t_s)
+            target = self._target_torque_nm()
+            if m.torque_lag_s > 0.0:
+                self.firmware_torque_nm += (target - self.firmware_torque_nm) * (
+                    1.0 - math.exp(-h / m.torque_lag_s)
+                )
+            else:
+                self.firmware_torque_nm = target
+            omega = plant.omega_rad_s
+            friction = m.friction_nm * math.tanh(omega / 0.05) + m.viscous_nm_s_rad * omega
+            joint = (
+                self.config.direction * (1.0 + m.torque_constant_error) * self.firmware_torque_nm
+                - friction
             )
-            motor_torque = min(
-                max(motor_torque, self.limits.torque_nm.lo), self.limits.torque_nm.hi
-            )
-        self.torque_nm = motor_torque
-        self.plant.advance(now - self.t_plant0, self.config.direction * motor_torque)
+            plant.advance(plant.t_s + h, joint)
+        self.torque_nm = self.firmware_torque_nm
 
     def _handle(self, msg: can.Message) -> None:
         if msg.arbitration_id != self.motor_id or msg.dlc != 8:
@@ -339,6 +382,9 @@ class SimulatedAk70:
     def _reply(self, now: float, since) -> None:
         if now < self.quiet_until or self._active("reply-timeout", since):
             return
+        if self._frozen_data is not None:
+            self._send_reply(self._frozen_data)
+            return
         position = self.plant.theta_rad * self.config.direction - self.position_offset_rad
         if self._active("encoder-jump", since):
             position += math.radians(20.0)
@@ -357,7 +403,13 @@ class SimulatedAk70:
             temperature,
             error,
             self.limits,
+            self.model.reply_bytes,
         )
+        if self._active("frozen", since):
+            self._frozen_data = data
+        self._send_reply(data)
+
+    def _send_reply(self, data: bytes) -> None:
         if self.latency_s > 0 and self.threaded:
             time.sleep(self.latency_s)
         self.bus.send(
@@ -392,7 +444,8 @@ class SimBus:
     - With a synchronous simulated motor (`threaded=False`), each `send` lets the motor handle the
       frame at once, so its reply is waiting on the bus at the next poll — deterministic, and no
       second thread competing for the interpreter on a loaded machine.
-    - The `send-failure` fault: one `send` raises `can.CanOperationError`.
+    - The `send-failure` fault: one `send` raises `can.CanOperationError`; the `bus-off` fault:
+      every `send` from then on raises.
 
     Everything else is passed through to the wrapped bus untouched.
     """
@@ -403,13 +456,16 @@ class SimBus:
         sim_motor: SimulatedAk70 | None = None,
         fail_at_s: float | None = None,
         clock=time.monotonic,
+        bus_off_at_s: float | None = None,
     ):
         self._bus = bus
         self.sim_motor = sim_motor
         self.fail_at_s = fail_at_s
+        self.bus_off_at_s = bus_off_at_s
         self.clock = clock
         self.t_enter = None
         self.failed = False
+        self.refused = 0
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         now = self.clock()
@@ -423,6 +479,13 @@ class SimBus:
         ):
             self.failed = True
             raise can.CanOperationError("simulated send failure (like ENOBUFS: tx queue full)")
+        if (
+            self.bus_off_at_s is not None
+            and self.t_enter is not None
+            and now - self.t_enter >= self.bus_off_at_s
+        ):
+            self.refused += 1
+            raise can.CanOperationError("simulated bus-off: the CAN controller sends nothing")
         self._bus.send(msg, timeout)
         if self.sim_motor is not None and not self.sim_motor.threaded:
             self.sim_motor.service()

@@ -45,13 +45,14 @@ def test_log_header_and_rows_reach_the_file_immediately(tmp_path):
     log.write(0.002, -19.9, 2.5, "FORWARD", 0.5, 0.49, "estop: emergency, stop\nnow")
     # read while still open: line buffering means nothing waits in a Python buffer
     lines = path.read_text().splitlines()
-    assert (
-        lines[0]
-        == HEADER
-        == "t_s,angle_deg,velocity_deg_s,state,torque_cmd_nm,torque_meas_nm,fault"
+    # the original seven columns stay first and unchanged (jaxswing reads them); new ones appended
+    assert lines[0] == HEADER
+    assert HEADER.startswith(
+        "t_s,angle_deg,velocity_deg_s,state,torque_cmd_nm,torque_meas_nm,fault,"
     )
-    assert lines[1] == "0.000000,-20.000000,1.5000,BACKWARD,0.000000,,"
-    assert lines[2].split(",")[-1] == "estop: emergency; stop now"
+    assert HEADER.split(",")[7:] == ["temperature_c", "error_code", "reply_age_ms", "lateness_ms"]
+    assert lines[1] == "0.000000,-20.000000,1.5000,BACKWARD,0.000000,,,,,,"
+    assert lines[2].split(",")[6] == "estop: emergency; stop now"
     assert len(lines) == 3
     log.close()
 

@@ -61,8 +61,9 @@ def test_enable_enters_motor_mode_confirms_and_commands_zero(buses):
     motor = Ak70Motor(bus, 1, CFG)
     first = motor.enable(timeout_s=0.2)
     assert first.motor_id == 1
-    assert bus.sent[0] == ak70.ENTER_MOTOR_MODE
-    assert bus.sent[1] == ak70.pack_torque(0.0, CFG.limits)
+    zero = ak70.pack_torque(0.0, CFG.limits)
+    # zero torque before entering: a motor may replay its last command on entering
+    assert bus.sent[:3] == [zero, ak70.ENTER_MOTOR_MODE, zero]
     assert motor.enabled
 
 
@@ -71,7 +72,8 @@ def test_enable_without_reply_raises_and_still_sends_exit(buses):
     bus = AnsweringBus(bridge, motor_side, answer=False)
     with pytest.raises(MotorNotResponding, match="did not answer"):
         Ak70Motor(bus, 1, CFG).enable(timeout_s=0.02)
-    assert bus.sent == [ak70.ENTER_MOTOR_MODE, ak70.EXIT_MOTOR_MODE]
+    zero = ak70.pack_torque(0.0, CFG.limits)
+    assert bus.sent == [zero, ak70.ENTER_MOTOR_MODE, zero, ak70.EXIT_MOTOR_MODE]
 
 
 def test_poll_keeps_the_newest_reply_and_ignores_other_ids(buses):

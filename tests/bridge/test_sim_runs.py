@@ -14,7 +14,8 @@ from bridge_helpers import DISMM, REPO, bridge_cmd, read_log, run_bridge
 
 from hardware_bridge import ak70
 from hardware_bridge.motor_config import default_motor_config
-from hardware_bridge.sim import FAULT_KINDS
+from hardware_bridge.log import COLUMNS, LEGACY_HEADER
+from hardware_bridge.motor_config import DEFAULT_MOTOR_CONFIG_PATH
 
 ZERO_CODE = ak70.float_to_uint(0.0, default_motor_config().limits.torque_nm, ak70.TORQUE_BITS)
 PERIOD_S = 1.0 / 500.0
@@ -22,6 +23,20 @@ FAULT_AT_S = 0.4  # mid forward swing of DISMM-PW_80: the profile asks for about
 # Runs that test what the bridge does, not how it keeps time, use simulated time: on a loaded
 # host a real-time run can stall for 30 ms, and the watchdog rightly trips.
 SIMULATED = ("--sim-clock", "simulated")
+# Runs that compare the torque with the profile's: no ramp-in (it is tested on its own).
+FULL_ASSIST = ("--ramp-s", "0")
+STARTUP_S = default_motor_config().startup.check_s  # zero torque while the start-up checks run
+# The faults whose trip is named like the fault and reaches the motor as zero + exit; the newer
+# kinds (bus-off, frozen) have tests of their own in test_safe_exits.py.
+CLASSIC_FAULTS = (
+    "reply-timeout",
+    "motor-error",
+    "over-temperature",
+    "angle-out-of-range",
+    "encoder-jump",
+    "send-failure",
+    "estop",
+)
 
 
 def check_shutdown(report: dict) -> None:
@@ -33,7 +48,7 @@ def check_shutdown(report: dict) -> None:
     assert report["errors"] == []
 
 
-@pytest.mark.parametrize("kind", FAULT_KINDS)
+@pytest.mark.parametrize("kind", CLASSIC_FAULTS)
 def test_injected_fault_trips(kind, tmp_path):
     log, rep = tmp_path / "log.csv", tmp_path / "sim.json"
     proc = run_bridge(
@@ -49,6 +64,7 @@ def test_injected_fault_trips(kind, tmp_path):
         "--sim-report",
         rep,
         *SIMULATED,
+        *FULL_ASSIST,
     )
     assert proc.returncode == 3, proc.stderr
     assert f"SAFETY TRIP: {kind}:" in proc.stderr
@@ -91,6 +107,7 @@ def test_end_to_end_rate_and_curve(tmp_path):
         "--sim-report",
         rep,
         "--realtime",
+        *FULL_ASSIST,
     )
     assert proc.returncode == 0, proc.stderr
     assert "duration reached" in proc.stderr
@@ -118,6 +135,7 @@ def test_end_to_end_rate_and_curve(tmp_path):
     assert np.all(torque[~forward] == 0.0)  # torque only in FORWARD
 
     expected = np.interp(angle, grid_angle, grid_torque)
+    expected[t < STARTUP_S] = 0.0  # zero torque while the start-up checks run
     step = 250.0 * PERIOD_S  # the default rate limit per cycle
     previous = np.concatenate([[0.0], torque[:-1]])
     rate_limited = np.isclose(np.abs(torque) - np.abs(previous), step, atol=1e-6)
@@ -153,8 +171,11 @@ def test_signal_mid_run_stops_cleanly(sig, tmp_path):
     assert proc.returncode == 0, err
     assert f"stopped by {sig.name}" in err
     lines = log.read_text().splitlines()
-    assert lines[0] == "t_s,angle_deg,velocity_deg_s,state,torque_cmd_nm,torque_meas_nm,fault"
-    assert all(len(line.split(",")) == 7 for line in lines)  # complete rows only
+    assert lines[0].startswith(
+        "t_s,angle_deg,velocity_deg_s,state,torque_cmd_nm,torque_meas_nm,fault,"
+    )  # the original columns first, unchanged; new ones appended
+    assert lines[0].split(",")[:7] == LEGACY_HEADER.split(",")
+    assert all(len(line.split(",")) == len(COLUMNS) for line in lines)  # complete rows only
     rows = read_log(log)
     assert len(rows) > 250
     assert float(rows[-1]["torque_cmd_nm"]) == 0.0
@@ -184,13 +205,20 @@ def test_simulated_time_is_reproducible_to_the_cycle(tmp_path):
 
 def test_threaded_simulated_motor(tmp_path):
     log, rep = tmp_path / "log.csv", tmp_path / "sim.json"
+    # real time with a second thread: the watchdog's bound is widened (in a bench config, since
+    # a flag cannot exceed the config's cap) so that a host stall of 30 ms does not end this
+    # test of the threaded motor's replies
+    bench = json.loads(DEFAULT_MOTOR_CONFIG_PATH.read_text())
+    bench["caps"]["reply_timeout_ms"] = 200.0
+    bench_path = tmp_path / "bench.json"
+    bench_path.write_text(json.dumps(bench))
     proc = run_bridge(
         "run",
         DISMM,
         "--sim",
         "--sim-threaded",
-        # real time with a second thread: the watchdog's bound is widened so that a host stall
-        # of 30 ms does not end this test of the threaded motor's replies
+        "--motor-config",
+        bench_path,
         "--reply-timeout-ms",
         "200",
         "--duration",
