@@ -114,7 +114,12 @@ def open_rig(options, config: MotorConfig, frequency_hz: float, faults=(), on_es
     if options.sim:
         channel = sim_mod.virtual_channel_name()
         start_deg = options.sim_start_angle if options.sim_start_angle is not None else -20.0
-        plant = sim_mod.LegPlant(sim_mod.LegPlantParams(), frequency_hz, theta0_deg=start_deg)
+        params = sim_mod.LegPlantParams()
+        if frequency_hz == 0.0:  # a person holding the leg still, where it starts
+            params = dataclasses.replace(
+                params, person_low_deg=start_deg, person_high_deg=start_deg + 50.0
+            )
+        plant = sim_mod.LegPlant(params, frequency_hz, theta0_deg=start_deg)
         defaults = sim_mod.MotorModelParams()
         model = sim_mod.MotorModelParams(
             torque_lag_s=defaults.torque_lag_s

@@ -13,9 +13,8 @@ import pytest
 from bridge_helpers import DISMM, REPO, bridge_cmd, read_log, run_bridge
 
 from hardware_bridge import ak70
-from hardware_bridge.motor_config import default_motor_config
 from hardware_bridge.log import COLUMNS, LEGACY_HEADER
-from hardware_bridge.motor_config import DEFAULT_MOTOR_CONFIG_PATH
+from hardware_bridge.motor_config import DEFAULT_MOTOR_CONFIG_PATH, default_motor_config
 
 ZERO_CODE = ak70.float_to_uint(0.0, default_motor_config().limits.torque_nm, ak70.TORQUE_BITS)
 PERIOD_S = 1.0 / 500.0
