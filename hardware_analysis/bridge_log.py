@@ -5,8 +5,10 @@
 
 writes `DIR/<log name>.summary.json` and `DIR/<log name>.png` and prints the summary. The log is
 the CSV `hardware_bridge run … --log LOG.csv` writes (header
-`t_s,angle_deg,velocity_deg_s,state,torque_cmd_nm,torque_meas_nm,fault`, one row per cycle;
-see `hardware_bridge.log`). Exit status 2 with one line naming the file for a missing or
+`t_s,angle_deg,velocity_deg_s,state,torque_cmd_nm,torque_meas_nm,fault`, then the columns later
+bridge versions append, one row per cycle; see `hardware_bridge.log`). Appended columns are read
+as numbers into `BridgeLog.extra` (NaN where a cycle leaves one empty), so a log of any bridge
+version since the first loads. Exit status 2 with one line naming the file for a missing or
 malformed log or profile.
 
 **Timing.** `t_s` is each cycle's start, measured from the loop's start. The loop's ticks are
@@ -40,12 +42,14 @@ from pathlib import Path
 import numpy as np
 
 from hardware_bridge.errors import BadInputError
-from hardware_bridge.log import COLUMNS, HEADER
+from hardware_bridge.log import LEGACY_HEADER
 from hardware_bridge.profile import Profile, evaluate_profile, load_profile
 
 STATES = ("FORWARD", "BACKWARD")
 DEFAULT_MAX_TORQUE_RATE_NM_S = 250.0
 CMD_TOLERANCE_NM = 1e-4  # the log prints the command to 1e-6 N·m and the angle to 1e-6 deg
+# The first bridge's columns: every log starts with them, later versions append their own.
+BASE_COLUMNS = tuple(LEGACY_HEADER.split(","))
 
 
 class BridgeLogError(ValueError):
@@ -70,6 +74,27 @@ class BridgeLog:
     torque_meas_nm: np.ndarray
     fault: tuple[str, ...]
     truncated_last_row: bool = False
+    extra: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
+    """The columns appended after the first seven (`temperature_c`, `reply_age_ms`, …)."""
+    sidecar: dict | None = None
+    """The run's `<log>.json` (`hardware_bridge.run/1`: options, limits, motor config), if any."""
+
+    def assistance(self) -> np.ndarray:
+        """The fraction of the profile's torque the bridge asked for in each cycle: zero
+        through the start-up checks and in a transparent run, then a linear ramp to one
+        (`hardware_bridge.loop.LoopConfig.assistance`). A log without its sidecar (an early
+        bridge's) had neither: all ones."""
+        if self.sidecar is None:
+            return np.ones_like(self.t_s)
+        options = self.sidecar.get("options", {})
+        if options.get("transparent"):
+            return np.zeros_like(self.t_s)
+        startup = self.sidecar.get("motor_config", {}).get("content", {}).get("startup", {})
+        begin = float(startup.get("check_s", 0.0))
+        ramp_s = float(options.get("ramp_s") or 0.0)
+        after = np.maximum(self.t_s - begin, 0.0)
+        fraction = np.ones_like(self.t_s) if ramp_s <= 0 else np.minimum(1.0, after / ramp_s)
+        return np.where(self.t_s < begin, 0.0, fraction)
 
     @property
     def forward(self) -> np.ndarray:
@@ -89,16 +114,20 @@ def load_log(path) -> BridgeLog:
     except (OSError, UnicodeDecodeError) as exc:
         raise BridgeLogError(path, f"cannot read the log: {exc}") from None
     lines = text.splitlines()
-    if not lines or lines[0].strip() != HEADER:
-        raise BridgeLogError(path, f"not a hardware_bridge log (the first line must be {HEADER})")
+    header = tuple(lines[0].strip().split(",")) if lines else ()
+    if header[: len(BASE_COLUMNS)] != BASE_COLUMNS or len(set(header)) != len(header):
+        raise BridgeLogError(
+            path, f"not a hardware_bridge log (the first line must start with {LEGACY_HEADER})"
+        )
+    appended = header[len(BASE_COLUMNS) :]
     rows = list(csv.reader(lines[1:]))
     truncated = False
-    columns = {name: [] for name in COLUMNS}
+    columns = {name: [] for name in header}
     for i, row in enumerate(rows):
         try:
-            if len(row) != len(COLUMNS):
-                raise ValueError(f"{len(row)} fields, expected {len(COLUMNS)}")
-            values = dict(zip(COLUMNS, row, strict=True))
+            if len(row) != len(header):
+                raise ValueError(f"{len(row)} fields, expected {len(header)}")
+            values = dict(zip(header, row, strict=True))
             if values["state"] not in STATES:
                 raise ValueError(f"unknown state {values['state']!r}")
             parsed = {
@@ -111,6 +140,7 @@ def load_log(path) -> BridgeLog:
                     float(values["torque_meas_nm"]) if values["torque_meas_nm"] else math.nan
                 ),
                 "fault": values["fault"],
+                **{name: _number(values[name], name) for name in appended},
             }
         except ValueError as exc:
             if i == len(rows) - 1 and i > 0:  # the row being written when the process died
@@ -130,8 +160,36 @@ def load_log(path) -> BridgeLog:
         state=np.asarray(columns["state"]),
         fault=tuple(columns["fault"]),
         truncated_last_row=truncated,
+        extra={name: np.asarray(columns[name], dtype=float) for name in appended},
+        sidecar=_sidecar(path),
         **floats,
     )
+
+
+def _sidecar(log_path: Path) -> dict | None:
+    path = log_path.with_name(log_path.name + ".json")
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        return None
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        raise BridgeLogError(path, f"cannot read the run's sidecar: {exc}") from None
+    if not isinstance(doc, dict) or not str(doc.get("schema", "")).startswith(
+        "hardware_bridge.run/"
+    ):
+        raise BridgeLogError(
+            path, "not a hardware_bridge run sidecar (schema hardware_bridge.run/1)"
+        )
+    return doc
+
+
+def _number(field: str, name: str) -> float:
+    if not field.strip():
+        return math.nan
+    try:
+        return float(field)
+    except ValueError:
+        raise ValueError(f"{name}: {field!r} is not a number") from None
 
 
 def cycle_timing(log: BridgeLog, rate_hz: float | None = None, overrun_fraction: float = 0.5):
@@ -224,7 +282,9 @@ def forward_torque_check(
     clamp_nm: float | None = None,
     max_torque_rate_nm_s: float = DEFAULT_MAX_TORQUE_RATE_NM_S,
 ) -> dict:
-    """Commanded and measured torque in FORWARD against the profile's curve (N·m).
+    """Commanded and measured torque in FORWARD against the profile's curve (N·m), scaled by
+    the fraction of it the bridge asked for ([`BridgeLog.assistance`][]: zero in the start-up
+    checks, then the ramp-in).
 
     **Returns:** a dict with the counts of FORWARD rows, ramping (rate-limited) rows and compared
     rows; for the command the fraction of compared rows within 1e-4 N·m and the largest and RMS
@@ -232,7 +292,7 @@ def forward_torque_check(
     that best aligns measured with commanded torque over the whole log.
     """
     fwd = log.forward & np.isfinite(log.angle_deg) & np.array([not f for f in log.fault])
-    expected = profile_torque(profile, np.nan_to_num(log.angle_deg), clamp_nm)
+    expected = profile_torque(profile, np.nan_to_num(log.angle_deg), clamp_nm) * log.assistance()
     step = max_torque_rate_nm_s / rate_hz
     previous = np.concatenate(([0.0], log.torque_cmd_nm[:-1]))
     ramping = np.abs(log.torque_cmd_nm - previous) >= step * (1 - 1e-6)

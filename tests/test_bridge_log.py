@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from hardware_analysis import bridge_log
-from hardware_bridge.log import HEADER
+from hardware_bridge.log import LEGACY_HEADER as HEADER
 from hardware_bridge.profile import load_profile
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -20,7 +20,9 @@ def bridge_run(log, *extra):
     # Simulated time: the log's content is then the bridge's doing alone, cycle for cycle,
     # whatever else the host is running (the loop's real-time rate is test_sim_runs' concern).
     cmd = [sys.executable, "-m", "hardware_bridge", "run", str(PROFILE), "--sim"]
-    cmd += ["--sim-clock", "simulated", "--duration", "2", "--log", str(log), *extra]
+    # A 1 s ramp-in after the start-up checks: the run holds both, and full assistance.
+    cmd += ["--sim-clock", "simulated", "--duration", "2", "--ramp-s", "1"]
+    cmd += ["--log", str(log), *extra]
     return subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=120)
 
 
@@ -119,6 +121,39 @@ def test_fault_rows_missing_replies_and_a_truncated_last_row(tmp_path):
     assert faults["kinds"] == {"angle-out-of-range": 1}
     assert faults["first"]["t_s"] == pytest.approx(0.006)
     assert faults["rows_without_angle"] == 1 and faults["rows_without_reply"] == 2
+
+
+def test_assistance_follows_the_start_up_checks_and_the_ramp(sim_log):
+    loaded = bridge_log.load_log(sim_log[0])
+    check_s = loaded.sidecar["motor_config"]["content"]["startup"]["check_s"]
+    ramp_s = loaded.sidecar["options"]["ramp_s"]
+    assert check_s > 0 and ramp_s > 0  # the bridge's defaults: both in play over the run
+    fraction = loaded.assistance()
+    assert np.all(fraction[loaded.t_s < check_s] == 0.0)
+    mid = np.argmin(np.abs(loaded.t_s - (check_s + ramp_s / 2)))
+    assert fraction[mid] == pytest.approx(0.5, abs=0.01)
+    # Every FORWARD command after the checks is that fraction of the profile's torque.
+    profile = load_profile(PROFILE)
+    fwd = loaded.forward & (loaded.t_s >= check_s)
+    expected = bridge_log.profile_torque(profile, loaded.angle_deg) * fraction
+    step = bridge_log.DEFAULT_MAX_TORQUE_RATE_NM_S / 500.0
+    steady = fwd & (np.abs(np.diff(loaded.torque_cmd_nm, prepend=0.0)) < step * (1 - 1e-6))
+    assert steady.sum() > 400
+    np.testing.assert_allclose(loaded.torque_cmd_nm[steady], expected[steady], atol=1e-4)
+
+
+def test_appended_columns_are_read_as_numbers(sim_log, tmp_path):
+    # The simulated run's log has today's columns after the first seven.
+    loaded = bridge_log.load_log(sim_log[0])
+    assert {"temperature_c", "reply_age_ms", "lateness_ms"} <= set(loaded.extra)
+    assert all(len(v) == len(loaded.t_s) for v in loaded.extra.values())
+    # A later column that a cycle leaves empty is NaN; a word there is refused.
+    path = tmp_path / "later.csv"
+    path.write_text(f"{HEADER},beat\n{_row(0.0)},1\n{_row(0.002)},\n")
+    np.testing.assert_array_equal(bridge_log.load_log(path).extra["beat"], [1.0, np.nan])
+    path.write_text(f"{HEADER},beat\n{_row(0.0)},yes\n{_row(0.002)},1\n")
+    with pytest.raises(bridge_log.BridgeLogError, match="beat: 'yes' is not a number"):
+        bridge_log.load_log(path)
 
 
 def test_clamped_profile_torque():
