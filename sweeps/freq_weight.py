@@ -158,8 +158,9 @@ def main(argv=None):
 
 
 def enable_compilation_cache():
-    """Keep compiled XLA programs between runs, and the big solver programs in traced form
-    (`jaxswing.runtime._programs`): a second run skips most of the JIT wait.
+    """Keep compiled XLA programs between runs, and the solvers' block programs in traced form
+    (`jaxswing.runtime.keep_programs`): a second run skips most of the JIT wait. Removing the
+    folder clears both (docs/performance.md).
 
     The folder is `$JAXSWING_CACHE_DIR`, else `~/.cache/jaxswing/xla` (the traced programs
     in its `exported/`); set the variable to an empty string to turn both off.

@@ -15,7 +15,7 @@ muscle leg) and the same constraint tolerance (1e-10) for every solver:
 
 Solvers:
 - (a) **jaxswing**: the library's compiled batch solver (`solve.batch_solver`,
-  `assist.batch_solver`) over blocks of `CHUNK_SIZE` problems per device, each problem
+  `assist.batch_solver`) over the solver's blocks of problems per device, each problem
   iterating only as long as it needs (`nlp.solve_batch`: on a CPU one after another, faster
   there than a `vmap`), the CPU split into one JAX device per core (`--cpu-devices`), as the
   sweep runs it; compile time reported separately, solve time after warm-up.
@@ -150,20 +150,23 @@ def pendulum_cases(batch):
     return [(float(k), pw) for pw in (False, True) for k in ks]
 
 
-def compiled_batch_call(solver, batch, chunk_size):
-    """(compile seconds, a call on `batch` returning host results): blocks of `chunk_size`
-    problems per device, as the library runs them (`jaxswing.runtime.map_in_chunks`)."""
+def compiled_batch_call(program, batch):
+    """(compile seconds, a call on `batch` returning host results): the program's blocks, as
+    the library runs them (`jaxswing.runtime.run_blocks`), compiled here so that the compile
+    is timed apart from the solves."""
     import jax
 
-    from jaxswing.runtime import _sharding as sharding
+    from jaxswing import runtime
 
     t0 = time.perf_counter()
-    blocks, positions = sharding.chunk_blocks(batch, chunk_size, padding_mask=True)
-    fn = solver if jax.device_count() == 1 else sharding.sharded_function(solver)
+    blocks, positions = runtime.chunk_blocks(
+        batch, program.rows_per_device, padding_mask=program.padding_mask
+    )
+    fn = program.fn if jax.device_count() == 1 else runtime.sharded_function(program.fn)
     compiled = fn.lower(blocks[0]).compile()
 
     def call():
-        return sharding.join_blocks(jax.block_until_ready([compiled(b) for b in blocks]), positions)
+        return runtime.join_blocks(jax.block_until_ready([compiled(b) for b in blocks]), positions)
 
     return time.perf_counter() - t0, call
 
@@ -172,7 +175,6 @@ def jaxswing_pendulum(cases, repeats):
     import jax
 
     from jaxswing.problems._pendulum_ocp import (
-        CHUNK_SIZE,
         DiscreteConfig,
         batch_solver,
         pendulum_problem,
@@ -180,7 +182,7 @@ def jaxswing_pendulum(cases, repeats):
     )
 
     batch = stack_problems([pendulum_problem("rms", pw, k) for k, pw in cases])
-    compile_s, call = compiled_batch_call(batch_solver(DiscreteConfig()), batch, CHUNK_SIZE)
+    compile_s, call = compiled_batch_call(batch_solver(DiscreteConfig()), batch)
     res = call()  # warm-up
     solve_s = median_time(call, repeats)
     res = jax.device_get(res)
@@ -384,9 +386,7 @@ def jaxswing_muscle(cases, substeps, repeats):
     from jaxswing.problems import _eq3 as assist
 
     problems = eq3_problems(cases, substeps)
-    compile_s, call = compiled_batch_call(
-        assist.batch_solver(substeps, N_KNOTS), problems, assist.CHUNK_SIZE
-    )
+    compile_s, call = compiled_batch_call(assist.batch_solver(substeps, N_KNOTS), problems)
     res = call()
     solve_s = median_time(call, repeats)
     res = jax.device_get(res)

@@ -100,7 +100,7 @@ def test_shooting_solve_equals_black_box_solve():
         return nlp.solve(black_box, initial_guess(p, config), p)
 
     a = jax.device_get(jax.jit(jax.vmap(plain))(problems))
-    b = jax.device_get(batch_solver(config)((problems, jnp.ones(2, bool))))
+    b = jax.device_get(batch_solver(config).fn((problems, jnp.ones(2, bool))))
     assert np.all(a.converged) and np.all(b.converged)
     np.testing.assert_allclose(b.z, a.z, rtol=1e-7, atol=1e-7)
     np.testing.assert_allclose(b.objective, a.objective, rtol=1e-9)

@@ -6,9 +6,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from jaxswing import runtime
 from jaxswing.models._params import LegParams
 from jaxswing.runtime import _programs as programs
-from jaxswing.runtime import _sharding as sharding
 
 TRACES = []
 
@@ -88,8 +88,9 @@ def test_nothing_is_kept_without_a_folder(tmp_path):
     assert programs.stored(FN, "swing_measure", _block()) is FN
 
 
-def test_map_in_chunks_with_a_name_runs_the_stored_program(folder):
+def test_run_blocks_runs_the_stored_program(folder):
     tree = _block(n=5)
-    named = sharding.map_in_chunks(FN, tree, 2, name="swing_measure")
+    program = runtime.BlockProgram(FN, rows_per_device=2, padding_mask=False, name="swing")
+    kept = runtime.run_blocks(program, tree)
     assert len(list(folder.glob("*.exported"))) == 1
-    assert _equal(named, sharding.map_in_chunks(FN, tree, 2))
+    assert _equal(kept, jax.device_get(FN(tree)))

@@ -12,7 +12,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxswing.runtime import _precompile as precompile
+from jaxswing import runtime
+from jaxswing.runtime import _blocks as blocks_module
 from jaxswing.runtime import _sharding as sharding
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -23,15 +24,18 @@ SCRIPT = textwrap.dedent(
     import jax
     import numpy as np
     import jaxswing
+    from jaxswing import runtime
     from jaxswing.runtime import _sharding as sharding
     from jaxswing.problems._pendulum_ocp import DiscreteConfig, batch_solver, pendulum_problem, stack_problems
+    jax.config.update("jax_enable_x64", True)
 
     assert jax.device_count() == 2, jax.devices()
     # 5 problems: an odd batch, so that padding to the device count is exercised.
     cases = [("rms", False, 0.8), ("rms", True, 0.9), ("peak", True, 1.1), ("jerk", False, 1.2),
              ("rms", True, 1.3)]
     batch = stack_problems([pendulum_problem(c, pw, k) for c, pw, k in cases])
-    solver = batch_solver(DiscreteConfig(substeps=10))
+    program = batch_solver(DiscreteConfig(substeps=10))
+    solver = program.fn
     plain = jax.device_get(solver((batch, np.ones(5, bool))))
     laid_out, n = sharding.shard_batch(batch)
     devices = sorted({d.id for d in laid_out.task.swing_time_s.sharding.device_set})
@@ -45,7 +49,7 @@ SCRIPT = textwrap.dedent(
     out["converged_equal"] = bool(np.array_equal(plain.converged, sharded.converged))
     out["all_converged"] = bool(np.all(plain.converged))
     # Blocks of 2 rows per device (two calls of 4 rows, the second padded), as the library runs.
-    chunked = jax.device_get(sharding.map_in_chunks(solver, batch, 2, padding_mask=True))
+    chunked = jax.device_get(runtime.run_blocks(program, batch, rows_per_device=2))
     out["chunked_z"] = float(np.max(np.abs(np.asarray(plain.z) - np.asarray(chunked.z))))
     out["chunked_iterations_equal"] = bool(
         np.array_equal(plain.iterations, chunked.iterations)
@@ -57,22 +61,19 @@ SCRIPT = textwrap.dedent(
     out["dealt"] = [per_device(rows) for rows, _ in blocks]
     out["dealt_real"] = [per_device(real) for _, real in blocks]
     out["joined"] = sharding.join_blocks([rows for rows, _ in blocks], positions).tolist()
-    # The same blocks through a program compiled in the background (jaxswing.precompile).
-    import sys
-    sys.path.insert(0, "tests")
-    import test_sharding
-    from jaxswing.runtime import _precompile as precompile
-    precompile.start(test_sharding.pendulum_solver_and_example, padding_mask=True).result()
-    early = jax.device_get(sharding.map_in_chunks(solver, batch, 2, padding_mask=True))
+    # The same blocks through a program compiled in the background (runtime.precompile).
+    from jaxswing.runtime import _blocks
+    runtime.precompile(program, batch, rows_per_device=2).result()
+    early = jax.device_get(runtime.run_blocks(program, batch, rows_per_device=2))
     out["precompiled_z"] = float(np.max(np.abs(np.asarray(chunked.z) - np.asarray(early.z))))
     # The program kept traced between runs (jaxswing.runtime._programs), then read back as a new run.
     import tempfile
     from jaxswing.runtime import _programs as programs
-    precompile._STARTED.clear()
+    _blocks._STARTED.clear()
     jax.config.update("jax_compilation_cache_dir", tempfile.mkdtemp())
     programs.enable(tempfile.mkdtemp())
     def kept():
-        return sharding.map_in_chunks(solver, batch, 2, name="pendulum", padding_mask=True)
+        return runtime.run_blocks(program, batch, rows_per_device=2)
 
     stored = jax.device_get(kept())
     programs._LOADED.clear()
@@ -111,10 +112,18 @@ def test_sharded_pendulum_batch_equals_unsharded_on_two_cpu_devices():
 
 
 def test_one_device_is_the_plain_call():
-    fn = jax.jit(jax.vmap(lambda x: jnp.sin(x) * 2.0))
+    # On one device the function sees the batch as it is: one call, no padding, no layout.
+    seen = []
+
+    def fn(x):
+        seen.append(x.shape)
+        return jnp.sin(x) * 2.0
+
     x = jnp.linspace(0.0, 1.0, 7)
     one = sharding.batch_mesh(jax.devices()[:1])
-    np.testing.assert_array_equal(sharding.shard_map_batch(fn, x, mesh=one), fn(x))
+    out = sharding.shard_map_batch(fn, x, mesh=one)
+    assert seen == [(7,)]
+    np.testing.assert_allclose(out, np.sin(np.linspace(0.0, 1.0, 7)) * 2.0, rtol=1e-15)
 
 
 def test_pad_and_unpad():
@@ -140,7 +149,7 @@ def test_cpu_devices_per_core_sets_the_host_device_flag(monkeypatch):
     assert os.environ["XLA_FLAGS"].endswith(f"--xla_force_host_platform_device_count={cores}")
 
 
-def test_map_in_chunks_calls_one_shape_and_equals_the_whole_call():
+def test_run_blocks_calls_one_shape_and_equals_the_whole_call():
     shapes = []
 
     def fn(tree):
@@ -149,23 +158,16 @@ def test_map_in_chunks_calls_one_shape_and_equals_the_whole_call():
 
     tree = {"a": jnp.arange(11.0), "b": jnp.arange(22.0).reshape(11, 2)}
     one = sharding.batch_mesh(jax.devices()[:1])
-    out = sharding.map_in_chunks(fn, tree, 4, mesh=one)
+    program = runtime.BlockProgram(fn, rows_per_device=4, padding_mask=False, name="test.fn")
+    out = runtime.run_blocks(program, tree, mesh=one)
     assert shapes == [(4,), (4,), (4,)]  # 11 rows: three blocks of 4, the last padded
     whole = fn(tree)
     np.testing.assert_array_equal(out["y"], whole["y"])
     assert out["empty"].shape == (11, 0)
-
-
-def pendulum_solver_and_example():
-    from jaxswing.problems._pendulum_ocp import (
-        DiscreteConfig,
-        batch_solver,
-        pendulum_problem,
-        stack_problems,
-    )
-
-    example = stack_problems([pendulum_problem("rms", False, 1.0)])  # values do not matter
-    return batch_solver(DiscreteConfig(substeps=10)), example, 2, None
+    # A block size for this call alone: one block of 11, unpadded.
+    shapes.clear()
+    runtime.run_blocks(program, tree, rows_per_device=11, mesh=one)
+    assert shapes == [(11,)]
 
 
 TRACES = []
@@ -176,44 +178,50 @@ def _sin(x):
     return jnp.sin(x) * 2.0
 
 
-SIN = jax.jit(jax.vmap(_sin))
+@runtime.block_program(rows_per_device=2)
+def sin_program(scale=2.0):
+    return jax.jit(jax.vmap(lambda x: _sin(x) * scale / 2.0))
 
 
-def sin_and_example(name=None):
-    return SIN, jnp.zeros(3), 2, name
+def test_a_block_program_is_named_after_its_factory_and_arguments():
+    program = sin_program()
+    assert program is sin_program(2.0)  # cached on its arguments, defaults filled in
+    assert program.name == "test_sharding.sin_program(scale=2.0)"
+    assert sin_program(3.0).name == "test_sharding.sin_program(scale=3.0)"
+    assert program.rows_per_device == 2 and not program.padding_mask
 
 
-def test_precompiled_program_is_the_one_map_in_chunks_runs(monkeypatch):
-    monkeypatch.setattr(precompile, "_STARTED", {})
+def test_precompiled_program_is_the_one_run_blocks_runs(monkeypatch):
+    monkeypatch.setattr(blocks_module, "_STARTED", {})
+    program = sin_program()
     batch = jnp.arange(5.0)
-    compiled = precompile.start(sin_and_example).result()  # in a thread: no programs folder
+    compiled = runtime.precompile(program, jnp.zeros(3)).result()  # values do not matter
     blocks, _ = sharding.chunk_blocks(batch, 2)
-    assert precompile.compiled(SIN, sharding.batch_mesh(), blocks[0]) is compiled
-    np.testing.assert_array_equal(sharding.map_in_chunks(SIN, batch, 2), SIN(batch))
+    mesh = sharding.batch_mesh()
+    assert blocks_module._precompiled(program, mesh, blocks[0]) is compiled
+    TRACES.clear()
+    np.testing.assert_array_equal(runtime.run_blocks(program, batch), jnp.sin(batch) * 2.0)
+    assert not TRACES  # the precompiled program ran: nothing was traced again
     # Blocks of another signature take the plain call.
     other, _ = sharding.chunk_blocks(jnp.arange(5), 2)
-    assert precompile.compiled(SIN, sharding.batch_mesh(), other[0]) is None
+    assert blocks_module._precompiled(program, mesh, other[0]) is None
 
 
-def test_precompile_in_another_process_leaves_the_program_to_read_back(tmp_path, monkeypatch):
+def test_a_program_an_earlier_run_kept_needs_no_precompile(tmp_path, monkeypatch):
     from jaxswing.runtime import _programs as programs
 
-    monkeypatch.setattr(precompile, "_STARTED", {})
+    monkeypatch.setattr(blocks_module, "_STARTED", {})
     monkeypatch.setattr(programs, "_LOADED", {})
     programs.enable(tmp_path)
     try:
-        TRACES.clear()
-        future = precompile.start(sin_and_example, "sin-in-a-process")
-        assert future.result() is None and not TRACES  # compiled elsewhere
-        block = sharding.chunk_blocks(jnp.zeros(3), 2)[0][0]
-        assert programs.is_stored("sin-in-a-process", block)
+        program = sin_program(5.0)
         batch = jnp.arange(5.0)
-        out = sharding.map_in_chunks(SIN, batch, 2, name="sin-in-a-process")
-        assert not TRACES  # read back, not traced here
-        np.testing.assert_array_equal(out, jax.vmap(lambda x: jnp.sin(x) * 2.0)(batch))
-        # A program an earlier run kept needs nothing.
-        monkeypatch.setattr(precompile, "_STARTED", {})
-        assert precompile.start(sin_and_example, "sin-in-a-process") is None
+        first = runtime.run_blocks(program, batch)  # traced and kept
+        monkeypatch.setattr(programs, "_LOADED", {})  # as in a new run
+        assert runtime.precompile(program, batch) is None
+        TRACES.clear()
+        np.testing.assert_array_equal(runtime.run_blocks(program, batch), first)
+        assert not TRACES  # read back, not traced
     finally:
         programs.enable(None)
 
@@ -226,28 +234,27 @@ def test_precompile_examples_have_the_signature_of_the_stages_blocks(monkeypatch
 
     started = []
     monkeypatch.setattr(
-        precompile, "start", lambda target, *args, **kw: started.append((target, args, kw))
+        runtime, "precompile", lambda program, example, **kw: started.append((program, example))
     )
     assist.precompile()
     reoptimise.precompile()
-    precompiled = [(target(*args), kw.get("padding_mask", False)) for target, args, kw in started]
-    solvers = [fn for (fn, *_), _ in precompiled]
+    assert len(started) == 2
     calls = []
 
     class Called(Exception):
         pass
 
-    real = sharding.map_in_chunks
+    real = runtime.run_blocks
 
-    def record(fn, tree, chunk_size, mesh=None, name=None, padding_mask=False):
-        if not any(fn is s for s in solvers):  # the stages' other block programs (the scale)
-            return real(fn, tree, chunk_size, mesh, name, padding_mask)
-        block = sharding.chunk_blocks(tree, chunk_size, padding_mask=padding_mask)[0][0]
-        calls.append((fn, precompile._signature(block), name))
+    def record(program, tree, **kw):
+        if not any(program is p for p, _ in started):  # the stages' other programs (the scale)
+            return real(program, tree, **kw)
+        block = sharding.chunk_blocks(tree, program.rows_per_device, padding_mask=True)[0][0]
+        calls.append((program, blocks_module.signature(block)))
         raise Called
 
     batch, _ = calibrate([0.8, 1.2])
-    monkeypatch.setattr(sharding, "map_in_chunks", record)
+    monkeypatch.setattr(runtime, "run_blocks", record)
     models = [jax.tree.map(lambda x, i=i: x[i], batch) for i in range(2)]
     with pytest.raises(Called):
         assist.solve_eq3(models, [0.9, 0.99], [False, True])
@@ -256,12 +263,10 @@ def test_precompile_examples_have_the_signature_of_the_stages_blocks(monkeypatch
         reoptimise.reoptimise(
             models, ["rms", "dismm"], [start, start], [False, True], 0.995, [1, 2]
         )
-    for (fn, signature, name), ((fn_pre, example, chunk_size, name_pre), mask) in zip(
-        calls, precompiled, strict=True
-    ):
-        assert fn is fn_pre and name == name_pre
-        block = sharding.chunk_blocks(example, chunk_size, padding_mask=mask)[0][0]
-        assert signature == precompile._signature(block)
+    for (program, signature), (program_pre, example) in zip(calls, started, strict=True):
+        assert program is program_pre
+        block = sharding.chunk_blocks(example, program.rows_per_device, padding_mask=True)[0][0]
+        assert signature == blocks_module.signature(block)
 
 
 def test_blocks_of_weakly_typed_inputs_have_the_plain_signature():
@@ -271,4 +276,4 @@ def test_blocks_of_weakly_typed_inputs_have_the_plain_signature():
     (block_weak, *_), _ = sharding.chunk_blocks({"w": weak}, 2)
     (block_plain, *_), _ = sharding.chunk_blocks({"w": plain}, 2)
     assert not getattr(block_weak["w"], "weak_type", False)
-    assert precompile._signature(block_weak) == precompile._signature(block_plain)
+    assert blocks_module.signature(block_weak) == blocks_module.signature(block_plain)

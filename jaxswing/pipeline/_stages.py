@@ -15,7 +15,7 @@ from . import _plots as plots
 
 FULL_CONFIG = DiscreteConfig()
 # The smoke run solves fewer problems on the same discretisation, so that it runs the default
-# run's compiled programs (same block shapes, runtime.map_in_chunks) from the cache.
+# run's compiled programs (same block shapes, runtime.run_blocks) from the cache.
 SMOKE_CONFIG = FULL_CONFIG
 
 

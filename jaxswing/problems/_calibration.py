@@ -4,7 +4,6 @@ unassisted swing reaches the forward bumper at T with near-zero velocity."""
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
 from typing import NamedTuple
 
@@ -159,12 +158,10 @@ class CalibrationReport(NamedTuple):
     """Timing, end state and RMS τ_b of the unassisted swing with the calibrated gains."""
 
 
-# Models per device and block at least (`runtime.map_in_chunks`): the default four frequencies
-# in one block over two devices, and a smoke run's two on the same program.
-CALIBRATION_CHUNK = 2
-
-
-@functools.cache
+# Models per device and block at least: the default four frequencies in one block over two
+# devices, and a smoke run's two on the same program. A larger batch (a population of
+# subjects) runs as one block per device instead (`calibrate`).
+@runtime.block_program(rows_per_device=2)
 def _batch_calibrator(substeps, iterations):
     """What [`calibrate`][] maps over its blocks of models."""
 
@@ -192,10 +189,9 @@ def calibrate(
     one member of the one-parameter family of gains meeting the end state. The residuals are
     computed with the forward bumper out of reach (see `_calibration_residuals`); the report
     is of the swing on the full model. All frequencies (and models) are solved in one block
-    per device of one compiled, vmapped program (`runtime.map_in_chunks`, at least
-    `CALIBRATION_CHUNK` per device, so that the default run's four frequencies and a smoke
-    run's two share it): about 13 s to compile, then 2 s for the four default frequencies
-    on a slow 2-core CPU.
+    per device of one compiled, vmapped program (at least two per device, so that the default
+    run's four frequencies and a smoke run's two share it; docs/performance.md has its compile
+    and run times).
 
     **Arguments:**
 
@@ -225,14 +221,10 @@ def calibrate(
     batch = dataclasses.replace(
         batch, controller=dataclasses.replace(batch.controller, swing_time_s=times)
     )
+    program = _batch_calibrator(substeps, iterations)
     # One block per device however large the batch (a population of subjects, say).
-    per_device = max(CALIBRATION_CHUNK, -(-shape[0] // runtime.batch_mesh().size))
-    calibrated, cost, grad, swing = runtime.map_in_chunks(
-        _batch_calibrator(substeps, iterations),
-        batch,
-        per_device,
-        name=f"leg.calibrate({substeps}, {iterations})",
-    )
+    per_device = max(program.rows_per_device, -(-shape[0] // runtime.batch_mesh().size))
+    calibrated, cost, grad, swing = runtime.run_blocks(program, batch, rows_per_device=per_device)
     c = calibrated.controller
     meets = (
         (jnp.abs(swing.theta_end_deg - jnp.degrees(c.thetaT_rad)) < FEASIBILITY["theta_deg"])

@@ -142,18 +142,15 @@ def shooting_problem(
     )
 
 
-# Problems per device per compiled call (`runtime.map_in_chunks`), solved by
-# `nlp.solve_batch` each for its own iterations (eq. 3 takes 7-17 across weights and work
-# modes). Every batch size runs the same compiled program; the padding is not solved.
-CHUNK_SIZE = 24
-
-
-@functools.cache
+# 24 problems per device per compiled call, solved by `nlp.solve_batch` each for its own
+# iterations (eq. 3 takes 7-17 across weights and work modes). Every batch size runs the same
+# compiled program; the padding is not solved.
+@runtime.block_program(rows_per_device=24, padding_mask=True)
 def batch_solver(
     substeps: int = DEFAULT_SUBSTEPS, n_knots: int = N_KNOTS, options=nlp.SolverOptions()
 ):
-    """A jitted eq. 3 solver for a block `(problems, queued)`: `Eq3Problem`s (leading axis)
-    and which of them to solve (`nlp.solve_batch`)."""
+    """The eq. 3 solver's block program: a jitted function of a block `(problems, queued)`,
+    `Eq3Problem`s (leading axis) and which of them to solve (`nlp.solve_batch`)."""
     problem = shooting_problem(substeps, n_knots)
 
     def solver(block):
@@ -166,43 +163,26 @@ def batch_solver(
 
 
 def precompile(substeps: int = DEFAULT_SUBSTEPS, options=nlp.SolverOptions()):
-    """Start compiling `solve_eq3`'s solver in another process (`precompile.start`)."""
-    return runtime.precompile(_solver_and_example, substeps, options, padding_mask=True)
-
-
-def _solver(substeps, options):
-    """What `solve_eq3` maps over its blocks: (solver, block size, program name for
-    `programs.stored`). `precompile` builds its program from the same."""
-    name = f"assist.batch_solver({substeps}, {N_KNOTS}, {options!r})"
-    return batch_solver(substeps, N_KNOTS, options), CHUNK_SIZE, name
-
-
-def _solver_and_example(substeps, options):
-    solver, chunk_size, name = _solver(substeps, options)
+    """Start compiling `solve_eq3`'s solver in the background (`runtime.precompile`)."""
     example = Eq3Problem(model=stack([muscle_leg()]), w=0.9, positive_work=0.0, scale=1.0)
-    example = jax.tree.map(lambda x: jnp.atleast_1d(jnp.asarray(x, float)), example)
-    return solver, example, chunk_size, name
+    example = jax.tree.map(lambda x: np.atleast_1d(np.asarray(x, float)), example)
+    return runtime.precompile(batch_solver(substeps, N_KNOTS, options), example)
 
 
 def unassisted_scale(models: MuscleLeg, substeps: int = DEFAULT_SUBSTEPS) -> np.ndarray:
     """∫τ_b² dt of each unassisted swing of a batch of models (leading axis): eq. 3's scale.
 
-    Like the reports, it runs in the solver's blocks (`runtime.map_in_chunks`): a smoke
-    run's batches share the default run's program, and a later run reads it back."""
-    return runtime.map_in_chunks(
-        _unassisted_scale(substeps, N_KNOTS),
-        models,
-        CHUNK_SIZE,
-        name=f"assist.unassisted_scale({substeps}, {N_KNOTS})",
-    )
+    Like the reports, it runs in the solver's blocks: a smoke run's batches share the default
+    run's program, and a later run reads it back."""
+    return runtime.run_blocks(_unassisted_scale(substeps, N_KNOTS), models)
 
 
-@functools.cache
+@runtime.block_program(rows_per_device=24)
 def _unassisted_scale(substeps, n_knots):
     return jax.jit(jax.vmap(lambda m: eq3_terms(m, jnp.zeros(n_knots), substeps)[0]))
 
 
-@functools.cache
+@runtime.block_program(rows_per_device=24)
 def _diagnostics(substeps):
     """Every solution's report, over a batch of (model, knot torques)."""
 
@@ -245,8 +225,8 @@ def stack(trees):
 def solve_eq3(
     models, weights, positive_work, substeps: int = DEFAULT_SUBSTEPS, options=nlp.SolverOptions()
 ):
-    """Solve eq. 3 for lists of (calibrated model, w, positive_work) with one compiled program
-    (blocks of `CHUNK_SIZE` per device, `runtime.map_in_chunks`).
+    """Solve eq. 3 for lists of (calibrated model, w, positive_work) with one compiled program,
+    in [`batch_solver`][]'s blocks.
 
     **Returns:** a list of dicts (torques, RMS τ_b assisted and unassisted, PR, motor
     effort, timing error, end state, convergence report), in order.
@@ -260,14 +240,8 @@ def solve_eq3(
         positive_work=jnp.asarray(positive_work, float),
         scale=scale,
     )
-    solver, chunk_size, name = _solver(substeps, options)
-    res = runtime.map_in_chunks(solver, problems, chunk_size, name=name, padding_mask=True)
-    diag = runtime.map_in_chunks(
-        _diagnostics(substeps),
-        (batch_models, res.z),
-        CHUNK_SIZE,
-        name=f"assist.diagnostics({substeps})",
-    )
+    res = runtime.run_blocks(batch_solver(substeps, N_KNOTS, options), problems)
+    diag = runtime.run_blocks(_diagnostics(substeps), (batch_models, res.z))
     out = []
     for i in range(len(models)):
         d = {k: np.asarray(v[i]) for k, v in diag.items()}

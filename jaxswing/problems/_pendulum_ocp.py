@@ -188,18 +188,16 @@ def initial_guess(problem: PendulumProblem, config: DiscreteConfig = DiscreteCon
     return jnp.concatenate([u, t[None]])
 
 
-# Problems per device per compiled call (`runtime.map_in_chunks`), solved by
-# `nlp.solve_batch` each for its own iterations (general problems take 2-3, positive-work ones
-# up to 43). Every batch size runs the same compiled program; the padding is not solved.
-CHUNK_SIZE = 64
-
-
-@functools.cache
+# 64 problems per device per compiled call, solved by `nlp.solve_batch` each for its own
+# iterations (general problems take 2-3, positive-work ones up to 43). Every batch size runs
+# the same compiled program; the padding is not solved.
+@runtime.block_program(rows_per_device=64, padding_mask=True)
 def batch_solver(
     config: DiscreteConfig = DiscreteConfig(), options: nlp.SolverOptions = nlp.SolverOptions()
 ):
-    """A jitted solver for a block `(problems, queued)`: `PendulumProblem`s (leading axis on
-    every leaf) and which of them to solve (`nlp.solve_batch`)."""
+    """The pendulum solver's block program: a jitted function of a block `(problems, queued)`,
+    `PendulumProblem`s (leading axis on every leaf) and which of them to solve
+    (`nlp.solve_batch`)."""
     problem = shooting_problem(config)
 
     def solver(block):
@@ -231,26 +229,15 @@ def stack_problems(problems):
 def solve_pendulum(
     problems, config: DiscreteConfig = DiscreteConfig(), options=nlp.SolverOptions()
 ):
-    """Solve a list of problems with one compiled program (blocks of `CHUNK_SIZE` per
-    device, `runtime.map_in_chunks`).
+    """Solve a list of problems with one compiled program, in [`batch_solver`][]'s blocks.
 
     **Returns:** a list of dicts with the knot torques, exact costs, end-state errors and the
     convergence report, one per problem, in order.
     """
     require_float64("solve_pendulum")
     batch = stack_problems(problems)
-    # Named for `programs.stored`: a later run reads the traced program back.
-    name = f"solve.batch_solver({config!r}, {options!r})"
-    res = runtime.map_in_chunks(
-        batch_solver(config, options), batch, CHUNK_SIZE, name=name, padding_mask=True
-    )
-    # In the solver's blocks too: the smoke run shares the program, and it is kept.
-    diag = runtime.map_in_chunks(
-        _diagnostics(config),
-        (res.z[:, :-1], batch),
-        CHUNK_SIZE,
-        name=f"solve.diagnostics({config!r})",
-    )
+    res = runtime.run_blocks(batch_solver(config, options), batch)
+    diag = runtime.run_blocks(_diagnostics(config), (res.z[:, :-1], batch))
     out = []
     for i in range(len(problems)):
         d = jax.tree_util.tree_map(lambda x, i=i: x[i], diag)
@@ -271,7 +258,8 @@ def solve_pendulum(
     return out
 
 
-@functools.cache
+# In the solver's blocks too: a smoke run shares the program, and it is kept.
+@runtime.block_program(rows_per_device=64)
 def _diagnostics(config: DiscreteConfig):
     def one(u, p):
         traj = trajectory_of(u, p, config)

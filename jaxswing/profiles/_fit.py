@@ -25,7 +25,6 @@ that piecewise-linear knots and the PKK switch create.
 from __future__ import annotations
 
 import dataclasses
-import functools
 import itertools
 
 import jax
@@ -168,12 +167,9 @@ def _levenberg_marquardt(residual, z0, iterations):
     return z, c
 
 
-# Data sets per device and block (`runtime.map_in_chunks`): a sweep's 8 per family in one
-# block over two devices, a smoke run's 4 on the same program.
-FIT_CHUNK = 4
-
-
-@functools.cache
+# Data sets per device and block: a sweep's 8 per family in one block over two devices, a
+# smoke run's 4 on the same program.
+@runtime.block_program(rows_per_device=4)
 def _batch_fitter(family: str, options: FitOptions):
     """A jitted fit of a batch of data sets (a tuple of arrays with a leading axis: angles,
     torques, weights, positive work) for one family."""
@@ -241,11 +237,8 @@ def fit_families(
         )
     if not np.all(np.asarray(jnp.sum(weights, axis=1)) > 0):
         raise ValueError("every data set needs some positive weight")
-    out = runtime.map_in_chunks(
-        _batch_fitter(family, options),
-        (angle_deg, torque_nm, weights, jnp.asarray(pw, float)),
-        FIT_CHUNK,
-        name=f"fit.batch_fitter({family!r}, {options!r})",
+    out = runtime.run_blocks(
+        _batch_fitter(family, options), (angle_deg, torque_nm, weights, jnp.asarray(pw, float))
     )
     return [
         FitResult(

@@ -217,15 +217,12 @@ def shooting_problem(substeps: int = DEFAULT_SUBSTEPS) -> nlp.ShootingProblem:
 REOPT_OPTIONS = nlp.SolverOptions(max_iterations=80)
 
 
-# Problems per device per compiled call (`runtime.map_in_chunks`), solved by
-# `nlp.solve_batch` each for its own iterations (7-20 across families). The padding is not
-# solved.
-CHUNK_SIZE = 12
-
-
-@functools.cache
+# 12 problems per device per compiled call, solved by `nlp.solve_batch` each for its own
+# iterations (7-20 across families). The padding is not solved.
+@runtime.block_program(rows_per_device=12, padding_mask=True)
 def batch_solver(substeps: int = DEFAULT_SUBSTEPS, options=REOPT_OPTIONS):
-    """A jitted solver for a block `(problems, queued)` of `FamilyProblem`s."""
+    """The re-optimisation's block program: a jitted function of a block `(problems,
+    queued)` of `FamilyProblem`s."""
     problem = shooting_problem(substeps)
 
     def solver(block):
@@ -236,30 +233,18 @@ def batch_solver(substeps: int = DEFAULT_SUBSTEPS, options=REOPT_OPTIONS):
 
 
 def precompile(substeps: int = DEFAULT_SUBSTEPS):
-    """Start compiling `reoptimise`'s solver in another process (`precompile.start`)."""
-    return runtime.precompile(_solver_and_example, substeps, padding_mask=True)
-
-
-def _solver(substeps):
-    """What `reoptimise` maps over its blocks: (solver, block size, program name for
-    `programs.stored`). `precompile` builds its program from the same."""
-    name = f"reoptimise.batch_solver({substeps}, {REOPT_OPTIONS!r})"
-    return batch_solver(substeps), CHUNK_SIZE, name
-
-
-def _solver_and_example(substeps):
+    """Start compiling `reoptimise`'s solver in the background (`runtime.precompile`)."""
     from ..problems import stack
 
-    solver, chunk_size, name = _solver(substeps)
     example = FamilyProblem(
         model=stack([muscle_leg()]),
-        family_onehot=jnp.asarray(onehot("rms"))[None],
-        w=jnp.ones(1),
-        positive_work=jnp.zeros(1),
-        scale=jnp.ones(1),
-        z0=jnp.zeros((1, N_PAD)),
+        family_onehot=np.asarray(onehot("rms"))[None],
+        w=np.ones(1),
+        positive_work=np.zeros(1),
+        scale=np.ones(1),
+        z0=np.zeros((1, N_PAD)),
     )
-    return solver, example, chunk_size, name
+    return runtime.precompile(batch_solver(substeps), example)
 
 
 # Torques start at least this far inside their bounds (IPOPT's bound_push). A start on a bound
@@ -285,7 +270,7 @@ def onehot(family):
 
 def reoptimise(models, families, start_params, positive_work, w, scales, substeps=DEFAULT_SUBSTEPS):
     """Re-optimise fitted family profiles on the muscle leg with eq. 3, with one compiled
-    program (blocks of `CHUNK_SIZE` per device).
+    program, in [`batch_solver`][]'s blocks.
 
     **Arguments:**
     - `models`: one calibrated `MuscleLeg` per problem.
@@ -313,10 +298,7 @@ def reoptimise(models, families, start_params, positive_work, w, scales, substep
             )
         ),
     )
-    solver, chunk_size, name = _solver(substeps)
-    res = jax.device_get(
-        runtime.map_in_chunks(solver, problems, chunk_size, name=name, padding_mask=True)
-    )
+    res = jax.device_get(runtime.run_blocks(batch_solver(substeps), problems))
     out = []
     for i, family in enumerate(families):
         vec = np.asarray(_params(jnp.asarray(res.z[i]))[FAMILIES.index(family)])

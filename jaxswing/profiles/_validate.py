@@ -15,7 +15,6 @@ A profile that changes nothing (all paired differences exactly 0) gets p = 1.
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
 
 import jax
@@ -54,7 +53,9 @@ def perturbed_subjects(model: MuscleLeg, n: int, seed: int = 0, spreads=SPREADS)
     return jax.tree_util.tree_map(lambda x: jnp.broadcast_to(jnp.asarray(x, float), (n,)), batch)
 
 
-@functools.cache
+# Subjects per device and block: the nominal subject and the default 100 perturbed ones in one
+# block over two devices; a smoke run's 21 run on the same program.
+@runtime.block_program(rows_per_device=(N_SUBJECTS + 2) // 2)
 def _population_rms(substeps):
     def rms(model, onehot_f, params):
         return family_terms(model, onehot_f, params, substeps)[2]
@@ -62,11 +63,6 @@ def _population_rms(substeps):
     inner = jax.vmap(rms, in_axes=(None, 0, 0))  # over profiles
     # Over subjects (the profiles repeated per subject).
     return jax.jit(jax.vmap(lambda rows: inner(*rows)))
-
-
-# Subjects per device and block (`runtime.map_in_chunks`): the nominal subject and the default
-# 100 perturbed ones in one block over two devices; a smoke run's 21 run on the same program.
-CHUNK_SIZE = (N_SUBJECTS + 2) // 2
 
 
 def population_rms_bio_torque(subjects, families, params_vecs, substeps=DEFAULT_SUBSTEPS):
@@ -81,12 +77,7 @@ def population_rms_bio_torque(subjects, families, params_vecs, substeps=DEFAULT_
     stacked = [jnp.stack([lay[i] for lay in layouts]) for i in range(len(layouts[0]))]
     n = jax.tree.leaves(subjects)[0].shape[0]
     per_subject = jax.tree.map(lambda x: jnp.broadcast_to(x, (n, *x.shape)), (onehots, stacked))
-    return runtime.map_in_chunks(
-        _population_rms(substeps),
-        (subjects, *per_subject),
-        CHUNK_SIZE,
-        name=f"validate.population_rms({substeps})",
-    )
+    return runtime.run_blocks(_population_rms(substeps), (subjects, *per_subject))
 
 
 def paired_significance(assisted, unassisted):

@@ -6,10 +6,12 @@ run. [`stored`][] returns the program of a jitted call on blocks of one signatur
 an earlier run and read back from disk, or traced now and written there. Either way the
 same deserialised module runs, so the compilation cache holds it after the first run.
 
-A program is found again by its name (the caller's, e.g. the solver factory and its
-arguments), its inputs' structure, shapes, dtypes and shardings, the jax version, the
-backend and devices, and a digest of jaxswing's source: any edit to the package traces
-afresh. Nothing is kept until [`enable`][] names a folder.
+A program is found again by its name (its block program's: the factory and its arguments,
+`jaxswing.runtime.block_program`), its inputs' structure, shapes, dtypes and shardings, the
+versions of jax, jaxlib, diffrax, equinox and numpy, the backend and devices, and a digest of
+every source file of jaxswing (all subpackages) and hardware_bridge: any edit to either traces
+afresh, so a kept program is never stale. Nothing is kept until [`enable`][] names a folder.
+How to clear them (and the compilation cache) is in docs/performance.md.
 """
 
 from __future__ import annotations

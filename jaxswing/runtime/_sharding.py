@@ -1,16 +1,16 @@
 """Spread a batch over every JAX device: pad, shard the leading axis, run, unpad.
 
-Every batched computation of jaxswing (`solve.batch_solver`, `assist.batch_solver`, a
-Monte-Carlo population, a frequency × weight grid) maps a function over the leading axis of
-a pytree of arrays, problem by problem. [`shard_map_batch`][] runs such a function on all
+Every batched computation of jaxswing (a solver over a batch of problems, a Monte-Carlo
+population, a frequency × weight grid) maps a function over the leading axis of a pytree of
+arrays, problem by problem. [`shard_map_batch`][] runs such a function on all
 devices at once: the batch is padded to a multiple of the device count (repeating its last
 entry), its leading axis split over a one-axis `jax.sharding.Mesh` ("batch") with a
 `NamedSharding`, the function applied to each device's block by `jax.shard_map` (so that
 each device's while loops stop when *its* problems have converged, with no cross-device
 traffic), and the padding dropped from the result. On one device it is the plain call.
 
-    from . import _sharding as sharding
-    res = sharding.shard_map_batch(batch_solver(config, options), batch)
+    from jaxswing import runtime
+    res = runtime.shard_map_batch(solver, batch)   # solver: a row-wise (vmapped) function
 
 Results are identical to the unsharded call: the problems are independent and every device
 runs the same compiled program on its rows (tests/test_sharding.py checks it on two CPU
@@ -34,9 +34,6 @@ import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
-
-from . import _precompile as precompile
-from . import _programs as programs
 
 AXIS = "batch"
 
@@ -184,42 +181,6 @@ def join_blocks(outs, positions):
     """The outputs of [`chunk_blocks`][]'s blocks joined along the batch axis, in the batch's
     order, padding dropped (numpy arrays)."""
     return jax.tree.map(lambda *xs: np.concatenate([np.asarray(x) for x in xs])[positions], *outs)
-
-
-def map_in_chunks(
-    fn: Callable,
-    tree,
-    chunk_size: int,
-    mesh: Mesh | None = None,
-    name: str | None = None,
-    padding_mask: bool = False,
-):
-    """[`shard_map_batch`][] one block of `chunk_size` rows per device at a time.
-
-    Every block has the same shape, so one compiled program serves every batch size (a
-    sweep, its smoke run and the tests share it through the compilation cache). The padding repeats
-    the last row and is dropped from the result; with `padding_mask`, `fn` gets
-    `(rows, real)` and can leave the padding alone (`nlp.solve_batch`). With a `name` for
-    `fn`'s program (stable across runs, see `programs.stored`), a later run reads the traced
-    program back instead of tracing it again.
-    """
-    mesh = batch_mesh() if mesh is None else mesh
-    blocks, positions = chunk_blocks(tree, chunk_size, mesh, padding_mask)
-    call = precompile.compiled(fn, mesh, blocks[0])
-    if call is None:
-        call = program(fn, mesh, name, blocks[0])
-    outs = [call(b) for b in blocks]
-    if mesh.size > 1 and jax.process_count() > 1:
-        from jax.experimental import multihost_utils
-
-        outs = [multihost_utils.process_allgather(o, tiled=True) for o in outs]
-    return join_blocks(outs, positions)
-
-
-def program(fn, mesh, name, block):
-    """What [`map_in_chunks`][]`(fn, ..., mesh, name)` calls on blocks like `block`."""
-    call = fn if mesh.size == 1 else sharded_function(fn, 1, mesh)
-    return call if name is None else programs.stored(call, name, block)
 
 
 def sharded_function(fn: Callable, n_args: int = 1, mesh: Mesh | None = None):
