@@ -7,6 +7,10 @@ from pathlib import Path
 
 import jax
 import numpy as np
+import pytest
+
+# The benchmark's quick run, in a subprocess, and its CasADi model (a compile each).
+pytestmark = pytest.mark.slow
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "sweeps" / "solver_benchmark.py"

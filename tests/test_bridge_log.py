@@ -35,6 +35,7 @@ def sim_log(tmp_path_factory):
     return log, stats
 
 
+@pytest.mark.slow
 def test_timing_summary_is_sane_and_agrees_with_the_loop(sim_log):
     log, stats = sim_log
     timing = bridge_log.cycle_timing(bridge_log.load_log(log))
@@ -51,6 +52,7 @@ def test_timing_summary_is_sane_and_agrees_with_the_loop(sim_log):
     assert timing["on_time_fraction"] == 1.0
 
 
+@pytest.mark.slow
 def test_forward_torque_follows_the_profile_curve(sim_log):
     log, _ = sim_log
     loaded = bridge_log.load_log(log)
@@ -66,6 +68,7 @@ def test_forward_torque_follows_the_profile_curve(sim_log):
     assert faults["fault_rows"] == 0 and faults["first"] is None
 
 
+@pytest.mark.slow
 def test_cli_writes_summary_and_figure(sim_log, tmp_path):
     log, _ = sim_log
     proc = subprocess.run(
@@ -79,6 +82,7 @@ def test_cli_writes_summary_and_figure(sim_log, tmp_path):
     assert (tmp_path / "X.summary.json").exists()
 
 
+@pytest.mark.slow
 def test_a_tripped_run_reports_its_fault(tmp_path):
     log = tmp_path / "trip.csv"
     proc = bridge_run(log, "--sim-fault", "reply-timeout@1.0")
@@ -123,6 +127,7 @@ def test_fault_rows_missing_replies_and_a_truncated_last_row(tmp_path):
     assert faults["rows_without_angle"] == 1 and faults["rows_without_reply"] == 2
 
 
+@pytest.mark.slow
 def test_assistance_follows_the_start_up_checks_and_the_ramp(sim_log):
     loaded = bridge_log.load_log(sim_log[0])
     check_s = loaded.sidecar["motor_config"]["content"]["startup"]["check_s"]
@@ -142,6 +147,7 @@ def test_assistance_follows_the_start_up_checks_and_the_ramp(sim_log):
     np.testing.assert_allclose(loaded.torque_cmd_nm[steady], expected[steady], atol=1e-4)
 
 
+@pytest.mark.slow
 def test_appended_columns_are_read_as_numbers(sim_log, tmp_path):
     # The simulated run's log has today's columns after the first seven.
     loaded = bridge_log.load_log(sim_log[0])

@@ -10,6 +10,9 @@ from pathlib import Path
 
 import pytest
 
+# The notebook runs end to end (about two minutes).
+pytestmark = pytest.mark.slow
+
 jupytext = pytest.importorskip("jupytext")
 nbformat = pytest.importorskip("nbformat")
 nbclient = pytest.importorskip("nbclient")

@@ -3,6 +3,8 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 from jaxswing.runtime import _xla_flags as xla_flags
 
 BOTH = ["--xla_cpu_use_fusion_emitters=false", "--xla_backend_optimization_level=1"]
@@ -54,6 +56,7 @@ def _run_without_xla_flags(code):
     )
 
 
+@pytest.mark.slow
 def test_importing_jaxswing_changes_no_process_state():
     # A library import must leave the user's JAX alone: no XLA flags, no float64.
     code = (
@@ -66,6 +69,7 @@ def test_importing_jaxswing_changes_no_process_state():
     assert out.stdout.split() == ["<unset>", "False"]
 
 
+@pytest.mark.slow
 def test_enable_fast_compile_sets_them_and_xla_accepts_them():
     # An unknown flag would abort this process at its first computation.
     code = (
@@ -82,6 +86,7 @@ def test_enable_fast_compile_sets_them_and_xla_accepts_them():
     assert flags.split() == BOTH
 
 
+@pytest.mark.slow
 def test_once_jax_has_run_the_environment_is_left_alone():
     # The process would not use them, and its compile processes must compile as it does.
     code = (
@@ -94,6 +99,7 @@ def test_once_jax_has_run_the_environment_is_left_alone():
     assert out.stdout.strip() == "<unset>"
 
 
+@pytest.mark.slow
 def test_solvers_refuse_float32_with_one_clear_error():
     code = (
         "import jaxswing\n"
