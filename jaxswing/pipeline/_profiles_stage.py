@@ -244,8 +244,9 @@ def _table1_figure(entries, freqs, out):
         grid,
         theirs,
         names,
-        [_pct(k) for k in freqs],
+        [f"{round(100 * k)}%" for k in freqs],
         out / "figures" / "table1_heatmap.png",
+        "frequency (% of NF)",
     )
 
 
