@@ -1,4 +1,4 @@
-"""The leg with muscles (DESIGN §4): pendulum + RF/BF Hill-type muscles + a PID "human" + bumpers.
+"""The leg with muscles: pendulum + RF/BF Hill-type muscles + a PID "human" + bumpers.
 
 The hip is a pendulum driven by the biological torque τ_b of two antagonistic muscles (rectus
 femoris RF, flexor; biceps femoris BF, extensor), the exoskeleton's motor torque τ_m and the
@@ -8,7 +8,7 @@ rig's two bumpers:
 
 The "human" is a PID controller whose output u (a stimulation, dimensionless) drives the RF
 when positive and the BF when negative, on top of the 0.01 pre-stimulation; activation and
-fibre dynamics are `jaxswing.models._muscle`'s.
+fibre dynamics are `jaxswing.models._muscle`'s. docs/models.md gives the model's assumptions.
 
 **State** (one array, shape (7,); `STATE_NAMES` and the index constants name its entries):
 `(θ [rad], ω [rad/s], a_RF, a_BF, l_CE,RF [m], l_CE,BF [m], ∫e dt [rad·s])`.
@@ -21,31 +21,9 @@ leaf, so a batch may mix them):
 - `0.0`: the paper's setpoint, e = θT − θ (the desired angle is the maximum forward
   position), derivative term on ė = −ω.
 
-Calibrated ([`calibrate`][], unassisted swing from rest at −20°, N = 20, S = 40; arrival =
-first touch of the forward bumper or stop, see [`SwingReport`][]; "reach" = first time within
-0.5° of θT, where the minimum-jerk reference itself is at 0.90·T; a: peak activation RF/BF):
-
-| form | k | kp [1/rad] | ki [1/(rad·s)] | kd [s/rad] | arrival − T | reach/T | RMS τ_b [N·m] | a |
-| --- | --- | --- | --- | --- | --- | --- | --- | --- |
-| tracking | 0.8 | 1.444 | 0.449 | 0.025 | −0.8 ms (−0.11 %) | 0.95 | 7.77 | 0.21/0.09 |
-| tracking | 0.9 | 1.575 | 0.326 | 0.053 | −0.7 ms (−0.11 %) | 0.95 | 5.64 | 0.18/0.06 |
-| tracking | 1.1 | 1.252 | 0.299 | 0.119 | 0.0 ms | 0.94 | 7.66 | 0.19/0.05 |
-| tracking | 1.2 | 1.339 | 0.294 | 0.145 | 0.0 ms | 0.94 | 12.05 | 0.25/0.08 |
-| setpoint | 0.8 | 0.386 | 1.231 | 0.170 | −0.8 ms (−0.11 %) | 0.83 | 12.81 | 0.29/0.01 |
-| setpoint | 0.9 | 0.354 | 1.166 | 0.150 | −0.8 ms (−0.12 %) | 0.87 | 10.94 | 0.27/0.01 |
-| setpoint | 1.1 | 0.324 | 0.743 | 0.091 | −0.6 ms (−0.12 %) | 0.92 | 8.52 | 0.26/0.01 |
-| setpoint | 1.2 | 0.386 | 0.452 | 0.076 | −0.6 ms (−0.11 %) | 0.92 | 9.88 | 0.31/0.01 |
-
-All end within 0.001° of θT with |ω(T)| ≤ 1e-4 rad/s. Why tracking is the default although
-the setpoint form meets the timing too: DESIGN §4's prototype searched Kp 0.12–1, Ki 0–1,
-Kd 0–0.1; on that box (12 × 11 × 11 gains) our setpoint model meets the timing tolerances
-only at 110 % (3 gains) and 120 % (9 gains), the latest arrival at 80–90 % being 0.64 s.
-Gradient calibration leaves the box (ki ≈ 1.2, kd ≈ 0.15–0.17 at 80–90 %) and then meets
-it everywhere, but the setpoint swing is front-loaded (the full 50° error stimulates the RF
-at once) and creeps into the bumper (within 0.5° at 0.83·T at 80 %), with more biological
-torque at 80–110 %. Tracking a minimum-jerk reference describes the rhythmic, metronome-timed
-task directly and calibrates to smooth swings with moderate, similar gains at every
-frequency. The setpoint form stays available (`reference_tracking=0.0`).
+Gains are calibrated per frequency by `jaxswing.problems.calibrate`; the calibrated gains and
+swings of both forms, and why tracking is the default, are in docs/models.md, "PID
+calibration, and why reference tracking is the default".
 
 **Smoothings of this module** (the muscle's own are in `jaxswing.models._muscle`):
 
@@ -61,38 +39,13 @@ to [0.01, 1] by `muscle.clip_stimulation`. The bumper force is exactly 0 at and 
 angle and C¹ in θ; the clamp (a damper must not pull the leg back onto the stop as it
 rebounds) is the one kink, and only while leaving a stop.
 
-**Bumpers.** k = 3·10⁴ N·m/rad, c = 200 N·m·s/rad. Measured (RK4 S = 40 = Kvaerno5 to
-0.001°, passive leg): a leg passing 29° at 1 / 2 / 3 / 5 rad/s stops 0.26° / 0.56° / 0.83° /
-1.34° past the stop and rebounds. Contact eigenvalues (|λ| ≈ 130 1/s) are far inside RK4's
-stability region.
+**Bumpers.** k = 3·10⁴ N·m/rad, c = 200 N·m·s/rad; how far a passive leg overshoots them is in
+docs/models.md, "Leg, bumpers and smoothings".
 
-**Integrator choice (measured).** Fixed-step RK4 (`simulate.rollout`, N = 20 knots, S
-substeps per knot) against `rollout_diffrax` with Kvaerno5, rtol = atol = 1e-10 (Dopri8 at
-1e-11 agrees with it to 3e-9°), on the calibrated unassisted swings of both controller forms
-at all four frequencies (worst case); h·|λ|: largest step × largest |eigenvalue| of the
-Jacobian along those swings (RK4 is stable for h·|λ| < 2.79 on the real axis); "AD vs FD":
-relative difference of forward-mode d(θ, ω)(T)/d(log gains) and central differences with
-step 1e-4 (k = 1.2); speed: one jitted, vmapped swing, CPU (2 shared cores), median of 7:
-
-| S | max Δθ [°] | Δω(T) [rad/s] | rel. Δ∫τ_b²dt | max h·|λ| | AD vs FD | batch 1 / 8 / 64 [ms] |
-| --- | --- | --- | --- | --- | --- | --- |
-| 10 | 4.3 | 0.34 | 2.1 | 8.1 (unstable) | 6e-6 | 1.2 / 3.0 / 15 |
-| 20 | 0.11 | 6.6e-3 | 1.1e-2 | 4.0 (unstable) | 0.17 | 1.8 / 6.7 / 38 |
-| **40** | **1.6e-6** | **2.6e-8** | **2.8e-7** | **2.0** | **2.4e-4** | **2.9 / 9.6 / 63** |
-| 80 | 4.7e-7 | 6.3e-9 | 2.3e-6 (quadrature) | 1.0 | 2.3e-4 | 8.2 / 24 / 109 |
-
-The stiff mode is the fibre of a weakly activated muscle with a taut tendon: its Jacobian
-−(v_max·l_opt)·(dṽ/df_v)·k_SE/(a·f_l·F_max) reaches 1300–2700 1/s along these swings (BF at
-a = 0.01 stretched at ω ≈ 3 rad/s) and up to 5.4·10⁴ 1/s in a narrow band just below the
-eccentric cap of f_v. At S = 20 the swings cross RK4's stability limit: errors jump by 10⁵
-and the discrete map turns rough (its derivatives disagree with finite differences by 17 %),
-which stalls the gradient calibration. S = 40 keeps every calibrated swing inside the limit
-with a margin of 1.4; started in the 5.4·10⁴ 1/s band itself (RF fibre 0.004·l_opt short of
-isometric, a = 0.0107) RK4 stays bounded at every S (the cap saturates and moves the state out
-of the band within a step) and within 3e-6 m of the reference fibre length after two knots.
-For comparison the Kvaerno5 reference takes 90 ms per swing; `diffrax` stepping RK4 on the
-same grid takes 21 ms at batch 8 (2× the scan). Hence `DEFAULT_SUBSTEPS` = 40 (h = T/800 ≤
-0.95 ms). [`max_stiffness`][] checks h·|λ| on any new (e.g. assisted) swing.
+**Integrator.** Fixed-step RK4 with `DEFAULT_SUBSTEPS` = 40 steps per knot (h = T/800 ≤
+0.95 ms): at 20 the fibre of a weakly activated muscle with a taut tendon leaves RK4's stability
+region. The accuracy, stability and speed measured at 10–80 steps are in docs/models.md,
+"Discretisation"; [`max_stiffness`][] checks h·|λ| on any new (e.g. assisted) swing.
 """
 
 from __future__ import annotations
@@ -155,7 +108,7 @@ motor torque enters linearly. Checked against `jax.hessian` in `tests/test_leg.p
 
 @pytree_dataclass
 class Controller:
-    """The PID "human" (DESIGN §4) and the swing it is asked to make.
+    """The PID "human" (docs/models.md, "PID calibration") and the swing it is asked to make.
 
     The output u = kp·e + ki·∫e dt + kd·ė is a stimulation (dimensionless): u > 0 stimulates
     the RF, u < 0 the BF (see [`stimulation`][]).

@@ -1,5 +1,5 @@
-"""Calibration of the PID "neural" controller (DESIGN §4): gains per frequency so that the
-unassisted swing reaches the forward bumper at T with near-zero velocity."""
+"""Calibration of the PID "neural" controller: gains per frequency so that the unassisted swing
+reaches the forward bumper at T with near-zero velocity (docs/models.md, "PID calibration")."""
 
 from __future__ import annotations
 
@@ -194,8 +194,8 @@ def calibrate(
     is of the swing on the full model. All frequencies (and models) are solved in one block
     per device of one compiled, vmapped program (`runtime.map_in_chunks`, at least
     `CALIBRATION_CHUNK` per device, so that the default run's four frequencies and a smoke
-    run's two share it): about 13 s to compile, then 2 s for the four default frequencies
-    on a slow 2-core CPU.
+    run's two share it); docs/performance.md, "Where a first run's time goes", gives its
+    compile time.
 
     **Arguments:**
 
