@@ -1,4 +1,4 @@
-"""EMG processing for the hardware side of the comparison (paper §2.3.4, eq. 5; DESIGN §8).
+"""EMG processing for the hardware side of the comparison (paper §2.3.4, eq. 5; docs/hardware.md).
 
 numpy + scipy.signal only. Per capture and muscle, every filter zero-phase (`sosfiltfilt`: run
 forward and backward, so no lag and the magnitude response is squared):

@@ -1,6 +1,7 @@
 """AK70-10 MIT (impedance) mode codec — pure functions from numbers to the 8 CAN data bytes and back.
 
-Layout (DESIGN §7, standard 11-bit ids, frames addressed to the motor's CAN id):
+Layout (README.md, "AK70-10 codec and rounding convention"; standard 11-bit ids, frames
+addressed to the motor's CAN id):
 
 - command: `P[15:8] P[7:0] V[11:4] V[3:0]|Kp[11:8] Kp[7:0] Kd[11:4] Kd[3:0]|T[11:8] T[7:0]`
   (position 16 bits, velocity, Kp, Kd and torque 12 bits each, big-endian bit fields);

@@ -1,7 +1,7 @@
 """Motor and rig configuration: codec ranges, firmware variant, hard caps, start-up checks.
 
 These numbers change between motors and firmware versions, so they live in a file: `ak70_10.json`
-(the default, DESIGN §7), `ak60_6.json`, `ak80_9.json`, `ak10_9.json` ship with the package, each
+(the default), `ak60_6.json`, `ak80_9.json`, `ak10_9.json` ship with the package, each
 citing where its numbers come from, and `--motor-config FILE` (or a shipped name such as
 `ak80_9`) picks another. The `caps` are the hard limits of the rig: a profile and the command-line
 flags can only narrow them (see `limits.py`).

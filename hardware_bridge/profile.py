@@ -1,6 +1,6 @@
 """Profile JSON (schema `jaxswing.profile/1`): validation and the numpy evaluator.
 
-The profile file is the one contract between simulation and hardware (DESIGN §6). The JSON Schema
+The profile file is the one contract between simulation and hardware. The JSON Schema
 (`profile.schema.json`, next to this file) fixes the shape; `validate_profile` adds the rules a
 schema cannot express. `evaluate_profile` is the torque the bridge plays in FORWARD; jaxswing's JAX
 evaluator implements the same formulas and must agree to 1e-9 N·m.

@@ -6,11 +6,11 @@ own thread with its own virtual bus, like a real motor on the other end of the c
 every frame with the same codec, answers each command after a small latency (default 0.3 ms), and
 integrates the leg between frames with the torque it was last commanded (zero-order hold).
 
-Leg plant (DESIGN §3–4): pendulum I·θ̈ = −m·g·L·sin θ + τ_person + τ_motor + τ_bumpers with
-g = 9.8 m/s², L = 0.365 m, m = 12.88 kg, I = m·L², rig bumpers at −20° and +30° (stiff one-sided
-spring-dampers). The person is a PD (with inertia and gravity feed-forward) tracking
-θ_ref(t) = 5° − 25°·cos(π·f·t): −20° → +30° in one forward swing of 1/f seconds, f = the profile's
-`frequency_hz`, and back.
+Leg plant (the repository's docs/models.md): pendulum I·θ̈ = −m·g·L·sin θ + τ_person + τ_motor +
+τ_bumpers with g = 9.8 m/s², L = 0.365 m, m = 12.88 kg, I = m·L², rig bumpers at −20° and +30°
+(stiff one-sided spring-dampers). The person is a PD (with inertia and gravity feed-forward)
+tracking θ_ref(t) = 5° − 25°·cos(π·f·t): −20° → +30° in one forward swing of 1/f seconds, f = the
+profile's `frequency_hz`, and back.
 
 Fault injection, `--sim-fault KIND@SECONDS` (seconds after enter-motor-mode):
 

@@ -11,17 +11,17 @@ spread per profile and frequency), and the captures: `mvc_rf.csv`, `mvc_bf.csv`,
 measured; every file says so in the manifest, and every output made from it is labelled.
 
 **Signal model.** Each muscle's raw EMG is band-limited Gaussian noise (white noise through a
-2nd-order 30–300 Hz Butterworth band-pass, unit variance) multiplied by an activation envelope,
-plus a DC offset and a slow motion artefact (0.7 Hz, 2 mV) that the pipeline's 20 Hz high-pass
-must remove. The activation during swinging is a floor plus periodic bursts locked to the swing:
-forward swings last 1/(k·NF) s (DESIGN §2), the RF bursts early in the forward swing (and a little
-at the end of the backward swing), the BF at the reversal at the end of the forward swing, from
-a random start phase, each cycle's burst height varying by a few percent. Two things a real
-capture has are held fixed, because each would move a 30 s capture's level by about 1 % at
-random and blur a 1-point test: every capture's activation shape is scaled to the RMS of the
-average cycle (so the start phase and the cycle-to-cycle variation leave the level alone), and
-the noise carrier's own slow amplitude fluctuation is divided out (by its 20 Hz rectified
-envelope). The MVC captures are 6 s: rest, a 2.5 s contraction at full activation, rest.
+2nd-order 30–300 Hz Butterworth band-pass, unit variance) multiplied by an activation envelope, plus
+a DC offset and a slow motion artefact (0.7 Hz, 2 mV) that the pipeline's 20 Hz high-pass must
+remove. The activation during swinging is a floor plus periodic bursts locked to the swing: forward
+swings last 1/(k·NF) s (docs/models.md, "Conventions"), the RF bursts early in the forward swing
+(and a little at the end of the backward swing), the BF at the reversal at the end of the forward
+swing, from a random start phase, each cycle's burst height varying by a few percent. Two things a
+real capture has are held fixed, because each would move a 30 s capture's level by about 1 % at
+random and blur a 1-point test: every capture's activation shape is scaled to the RMS of the average
+cycle (so the start phase and the cycle-to-cycle variation leave the level alone), and the noise
+carrier's own slow amplitude fluctuation is divided out (by its 20 Hz rectified envelope). The MVC
+captures are 6 s: rest, a 2.5 s contraction at full activation, rest.
 
 **Planting.** Every capture's activation is a level × a shape. At frequency k: NE has level
 `base(k)`, ZA `za_over_ne(k)·base(k)`, profile p's repeats `(1 + r_NE(p, k))·base(k)·(1 ± d/2)`
@@ -50,7 +50,7 @@ from pathlib import Path
 import numpy as np
 from scipy import signal
 
-NATURAL_FREQUENCY_HZ = math.sqrt(9.8 / 0.365) / math.pi  # DESIGN §2, NF ≈ 1.649 Hz
+NATURAL_FREQUENCY_HZ = math.sqrt(9.8 / 0.365) / math.pi  # docs/models.md, NF ≈ 1.649 Hz
 PROFILES = ("RMS", "PKK", "DISMM", "RMS-PW", "PKK-PW", "DISMM-PW")
 MVC_DURATION_S = 6.0
 DC_OFFSET_V = {"rf": 3e-3, "bf": -2e-3}

@@ -1,4 +1,4 @@
-"""Independent CasADi + IPOPT reference for the pendulum minimum-RMS swing (DESIGN §2–§5).
+"""Independent CasADi + IPOPT reference for the pendulum minimum-RMS swing (docs/models.md).
 
 Multiple shooting on the same grid as jaxswing: zero-order-hold torques on `n_knots` equal
 intervals, classic RK4 with `substeps` equal steps per interval. The NLP is built once per

@@ -1,4 +1,4 @@
-"""Tests of the muscle-driven leg (jaxswing.models._leg, DESIGN §4).
+"""Tests of the muscle-driven leg (jaxswing.models._leg; docs/models.md).
 
 Tolerances stated where they are used. "Meets the timing" (`leg.FEASIBILITY`): |θ(T) − 30°|
 < 1°, |ω(T)| < 0.1 rad/s and |arrival − T| < 3 % of T, arrival being the first time after

@@ -1,4 +1,4 @@
-"""Tests of the Hill-type muscle–tendon unit (jaxswing.models._muscle, DESIGN §4)."""
+"""Tests of the Hill-type muscle–tendon unit (jaxswing.models._muscle; docs/models.md)."""
 
 import dataclasses
 import math

@@ -1,5 +1,5 @@
 """The leg models: the pendulum of eq. 1–2, the Hill-type muscles and the muscle-driven leg with
-its PID "neural" controller and the rig's bumpers, their default parameters (DESIGN §3–4), and
+its PID "neural" controller and the rig's bumpers, their default parameters (docs/models.md), and
 the fixed-step RK4 rollout that integrates them.
 
 Imports nothing else of jaxswing: every other subpackage builds on this one.

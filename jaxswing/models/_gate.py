@@ -1,4 +1,5 @@
-"""The forward-swing gate: torque acts only while the leg swings forward (DESIGN §5)."""
+"""The forward-swing gate: torque acts only while the leg swings forward (docs/models.md,
+"Eq. 3 and its scaling")."""
 
 from __future__ import annotations
 

@@ -4,7 +4,8 @@ Two integrators of the same arithmetic:
 
 - `rollout`: classic RK4 in a `lax.scan`, `substeps` steps per knot interval. This is the
   optimiser's inner loop: it supports reverse-over-forward differentiation (exact Hessians)
-  and is about 6× faster under `vmap` than stepping a diffrax solver (README, "Solver choice").
+  and is about 6× faster under `vmap` than stepping a diffrax solver (docs/models.md,
+  "Discretisation").
 - `rollout_diffrax`: the same problem through `diffrax.diffeqsolve`, with diffrax's RK4
   tableau on the same grid by default, or any diffrax solver and step-size controller
   (adaptive high-order reference solves in the tests and validation).

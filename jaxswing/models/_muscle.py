@@ -1,4 +1,4 @@
-"""Hill-type muscle–tendon unit: Geyer & Herr 2010 curves, Song & Geyer 2015 RF and BF (DESIGN §4).
+"""Hill-type muscle–tendon unit: Geyer & Herr 2010 curves, Song & Geyer 2015 RF and BF.
 
 One muscle–tendon complex (MTC) is a contractile element (CE) in parallel with a parallel-elastic
 element (PE) and a buffer element (BE), all in series with a series-elastic tendon (SE). The fibre
@@ -132,7 +132,7 @@ RECTUS_FEMORIS = MuscleParams(
     rho=0.3,
     flexion_sign=1.0,
 )
-"""Rectus femoris (hip flexor), Song & Geyer 2015 (DESIGN §4)."""
+"""Rectus femoris (hip flexor), Song & Geyer 2015."""
 
 BICEPS_FEMORIS = MuscleParams(
     f_max_n=3000.0,
@@ -144,7 +144,7 @@ BICEPS_FEMORIS = MuscleParams(
     rho=0.5,
     flexion_sign=-1.0,
 )
-"""Biceps femoris, Song & Geyer's hamstrings (HAM) at the hip (hip extensor) (DESIGN §4)."""
+"""Biceps femoris, Song & Geyer's hamstrings (HAM) at the hip (hip extensor)."""
 
 
 def stack_muscles(*muscles: MuscleParams) -> MuscleParams:
@@ -583,8 +583,9 @@ def mtc_length(params: MuscleParams, theta_rad: ArrayLike) -> jax.Array:
 def hip_torque(params: MuscleParams, force_n: ArrayLike) -> jax.Array:
     """Signed hip torque of a muscle force, positive = flexion: s·r·F.
 
-    RF gives +r·F and BF −r·F, so the biological torque of DESIGN §2, τ_b = τ_RF − τ_BF (with
-    τ_BF the extensor's magnitude), is the *sum* `hip_torque(RF, F_RF) + hip_torque(BF, F_BF)`.
+    RF gives +r·F and BF −r·F, so the biological torque τ_b = τ_RF − τ_BF (with τ_BF the extensor's
+    magnitude; docs/models.md, "Conventions") is the *sum*
+    `hip_torque(RF, F_RF) + hip_torque(BF, F_BF)`.
 
     **Arguments:**
 

@@ -1,4 +1,4 @@
-"""Default parameters of the leg and the swing task, in one place (DESIGN §3).
+"""Default parameters of the leg and the swing task, in one place (docs/models.md, "Pendulum").
 
 Every field is overridable: the containers are frozen dataclasses registered as
 pytrees, so a batch of them can be `vmap`ped (e.g. `LegParams(mass_kg=jnp.array([...]))`).

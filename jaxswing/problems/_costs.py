@@ -1,4 +1,4 @@
-"""The six pendulum costs of the paper (DESIGN §5), exact and smooth.
+"""The six pendulum costs of the paper (docs/models.md, "Costs"), exact and smooth.
 
 Each cost is a function of the knot torques and the trajectory they produce. `exact`
 values are what tables report; the optimiser minimises a smooth surrogate scaled to O(1):

@@ -1,4 +1,5 @@
-"""Profile JSON export (schema `jaxswing.profile/1`, DESIGN §6) and its JAX evaluation.
+"""Profile JSON export (schema `jaxswing.profile/1`, `hardware_bridge/profile.schema.json`)
+and its JAX evaluation.
 
 The schema and the semantic rules live in `hardware_bridge.profile` (the side that must refuse
 bad files); this module builds documents, checks every one with the bridge's own
@@ -105,7 +106,8 @@ def profile_document(
     provenance: Mapping | None = None,
     swing_deg: tuple[float, float] = (-20.0, 30.0),
 ) -> dict:
-    """A profile document (a dict ready for `json.dump`) per DESIGN §6.
+    """A profile document (a dict ready for `json.dump`) that validates against
+    `hardware_bridge/profile.schema.json`.
 
     **Arguments:**
 

@@ -1,10 +1,11 @@
-"""Angle-based torque profile families RMS, PKK and DISMM (DESIGN §5), in differentiable JAX.
+"""Angle-based torque profile families RMS, PKK and DISMM (docs/models.md, "Families"), in JAX.
 
 A profile is torque as a function of hip angle, applied on the forward swing only. Angles are in
-degrees here, as in the profile JSON (DESIGN §6), so that a parameter vector *is* the file's
-`params`; [`family_torque_rad`][] and [`forward_swing_torque`][] take the simulation's radians.
-The formulas are exactly those of `hardware_bridge.profile.evaluate_profile` (the numpy evaluator
-the Pi runs), so the two agree to round-off (tests/test_export.py checks 1e-9 N·m):
+degrees here, as in the profile JSON (`hardware_bridge/profile.schema.json`), so that a parameter
+vector *is* the file's `params`; [`family_torque_rad`][] and [`forward_swing_torque`][] take the
+simulation's radians. The formulas are exactly those of `hardware_bridge.profile.evaluate_profile`
+(the numpy evaluator the Pi runs), so the two agree to round-off (tests/test_export.py checks 1e-9
+N·m):
 
 | family | params (order of the vector) | torque τ(θ), θ clipped to the swing [start, end] |
 | --- | --- | --- |

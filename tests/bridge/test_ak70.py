@@ -140,7 +140,7 @@ def test_lsb_sizes():
 
 
 def test_bit_layout_fields_are_independent():
-    """Changing one field changes only its own bits (layout per DESIGN §7)."""
+    """Changing one field changes only its own bits (layout per hardware_bridge/README.md)."""
     base = ak70.pack_command(0.0, 0.0, 0.0, 0.0, 0.0, LIM)
     masks = {
         0: [0, 1],
