@@ -1,5 +1,5 @@
-"""Calibration of the PID "neural" controller (DESIGN §4): gains per frequency so that the
-unassisted swing reaches the forward bumper at T with near-zero velocity."""
+"""Calibration of the PID "neural" controller: gains per frequency so that the unassisted swing
+reaches the forward bumper at T with near-zero velocity (docs/models.md, "PID calibration")."""
 
 from __future__ import annotations
 
@@ -190,8 +190,8 @@ def calibrate(
     computed with the forward bumper out of reach (see `_calibration_residuals`); the report
     is of the swing on the full model. All frequencies (and models) are solved in one block
     per device of one compiled, vmapped program (at least two per device, so that the default
-    run's four frequencies and a smoke run's two share it; docs/performance.md has its compile
-    and run times).
+    run's four frequencies and a smoke run's two share it); docs/performance.md, "Where a first
+    run's time goes", gives its compile time.
 
     **Arguments:**
 
