@@ -46,7 +46,7 @@ def cpu_devices_per_core(count: int = 0) -> int:
 
     One XLA CPU device parallelises only large operations across cores; the solvers' loops
     over small arrays mostly run on one, so a 2-core CPU solves a sweep's batches about 2x
-    faster as two devices (README, "Large batches").
+    faster as two devices (docs/performance.md, "Large batches and devices per core").
 
     **Returns:** the device count asked for.
     """

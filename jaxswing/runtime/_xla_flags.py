@@ -1,15 +1,16 @@
 """XLA settings for the CPU that shorten compiles and leave the programs as fast.
 
 A sweep's first run waits mostly on XLA compiling its solver programs. On the CPU, two
-settings cut that by a third with no measurable change in run time (README, "XLA options"):
+settings cut that by a third with no measurable change in run time (docs/performance.md, "XLA flags"):
 
 - `--xla_cpu_use_fusion_emitters=false`: each fused kernel is emitted straight as LLVM IR
   instead of through XLA's MLIR fusion emitters, which cost most for many small kernels;
 - `--xla_backend_optimization_level=1`: LLVM's lighter optimisation pipeline; the kernels are
   small scalar loops that level 3's passes barely improve.
 
-[`prefer_fast_compile`][] adds them to `XLA_FLAGS` before JAX first runs anything (importing
-jaxswing does it). A flag the user already sets in `XLA_FLAGS` is theirs and stays as it is.
+[`prefer_fast_compile`][] adds them to `XLA_FLAGS` before JAX first runs anything (through
+`jaxswing.enable_fast_compile()`, which an entry point calls). A flag the user already sets in
+`XLA_FLAGS` is theirs and stays as it is.
 """
 
 from __future__ import annotations
