@@ -8,6 +8,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from jaxswing.nlp import _derivatives, _linalg
+from jaxswing.nlp import _problem as nlp_problem
 from jaxswing.nlp import _solver as nlp
 from jaxswing.problems._costs import COSTS
 from jaxswing.problems._pendulum_ocp import (
@@ -29,11 +31,12 @@ def _relative(a, b):
 
 @functools.partial(jax.jit, static_argnums=(0, 1))
 def _both(black_box, shooting, z, params, weights):
-    a, b = nlp._BlackBox(black_box, params), nlp._Shooting(shooting, params, z)
+    a = _derivatives._BlackBox(black_box, params)
+    b = _derivatives._Shooting(shooting, params, z)
     va, ja, _, _ = a.derivatives(z, None)
     vb, jb, path, cache = b.derivatives(z, None)
     # The path rows' factored Jacobian, as the dense rows it stands for.
-    jb = jnp.concatenate([jb, nlp._Rows(jb[:0], *path).to_dense()])
+    jb = jnp.concatenate([jb, nlp_problem._Rows(jb[:0], *path).to_dense()])
     return (va, ja, a.hessian(z, weights, None)), (vb, jb, b.hessian(z, weights, cache))
 
 
@@ -198,20 +201,22 @@ def test_dense_linear_algebra_equals_numpy():
         a = rng.normal(size=(n, n))
         b = rng.normal(size=n)
         np.testing.assert_allclose(
-            nlp._solve(jnp.asarray(a), jnp.asarray(b)),
+            _linalg._solve(jnp.asarray(a), jnp.asarray(b)),
             np.linalg.solve(a, b),
             rtol=1e-10,
             atol=1e-10,
         )
         sym = a + a.T
         assert abs(
-            float(nlp._lowest_eigenvalue(jnp.asarray(sym))) - np.linalg.eigvalsh(sym)[0]
+            float(_linalg._lowest_eigenvalue(jnp.asarray(sym))) - np.linalg.eigvalsh(sym)[0]
         ) < 1e-12 * max(1.0, np.abs(sym).max())
-        assert bool(nlp._is_positive_definite(jnp.asarray(sym))) == (np.linalg.eigvalsh(sym)[0] > 0)
+        assert bool(_linalg._is_positive_definite(jnp.asarray(sym))) == (
+            np.linalg.eigvalsh(sym)[0] > 0
+        )
         spd = a @ a.T + 1e-3 * np.eye(n)
-        assert bool(nlp._is_positive_definite(jnp.asarray(spd)))
+        assert bool(_linalg._is_positive_definite(jnp.asarray(spd)))
     jc = rng.normal(size=(2, 9))
-    basis = np.asarray(nlp._null_space(jnp.asarray(jc)))
+    basis = np.asarray(_linalg._null_space(jnp.asarray(jc)))
     assert basis.shape == (9, 7)
     np.testing.assert_allclose(jc @ basis, 0.0, atol=1e-13)
     np.testing.assert_allclose(basis.T @ basis, np.eye(7), atol=1e-13)
@@ -222,19 +227,19 @@ def test_inertia_shift_makes_the_reduced_hessian_positive_definite():
     a = rng.normal(size=(8, 8))
     w = jnp.asarray(a + a.T)
     jc = jnp.asarray(rng.normal(size=(2, 8)))
-    delta = float(nlp._inertia_shift(w, jc, 1e-8))
-    basis = np.asarray(nlp._null_space(jc))
+    delta = float(_linalg._inertia_shift(w, jc, 1e-8))
+    basis = np.asarray(_linalg._null_space(jc))
     lowest = np.linalg.eigvalsh(basis.T @ (np.asarray(w) + delta * np.eye(8)) @ basis)[0]
     assert delta > 0 and abs(lowest - 1e-8) < 1e-9
     spd = jnp.asarray(a @ a.T + np.eye(8))
-    assert float(nlp._inertia_shift(spd, jc, 1e-8)) == 0.0
+    assert float(_linalg._inertia_shift(spd, jc, 1e-8)) == 0.0
 
 
 def test_factored_path_rows_act_as_their_dense_rows():
     """`_Rows`' J·dz, Jᵀw, JᵀΣJ and mask equal the dense matrix's."""
     rng = np.random.default_rng(5)
     n, n_dense, shape = 7, 3, (4, 5, 2)  # N intervals, S+1 points, n_p rows per point
-    rows = nlp._Rows(
+    rows = nlp_problem._Rows(
         jnp.asarray(rng.normal(size=(n_dense, n))),
         jnp.asarray(rng.normal(size=(*shape, 3))),
         jnp.asarray(rng.normal(size=(shape[0], 3, n))),
@@ -262,7 +267,7 @@ def test_curvature_colouring_recovers_every_entry(seed):
     rng = np.random.default_rng(seed)
     m = int(rng.integers(1, 12))
     pairs = [(i, j) for i in range(m) for j in range(i, m) if rng.random() < 0.3]
-    seeds, rows, cols, mask = nlp.curvature_colouring(pairs, m)
+    seeds, rows, cols, mask = _derivatives.curvature_colouring(pairs, m)
     assert seeds.shape[1] <= m and np.all(seeds.sum(axis=1) == 1)
     h = rng.normal(size=(m, m)) * mask
     h = h + h.T
@@ -274,11 +279,94 @@ def test_an_arrow_pattern_takes_two_colours_not_one_per_column():
     # row and column (as θ in the muscle leg), recovered through symmetry.
     m = 9
     pairs = [(0, j) for j in range(m)] + [(j, j) for j in range(m)]
-    assert nlp.curvature_colouring(pairs, m)[0].shape[1] == 2
+    assert _derivatives.curvature_colouring(pairs, m)[0].shape[1] == 2
 
 
 def test_muscle_leg_curvature_takes_three_products():
     from jaxswing.problems._eq3 import shooting_problem
 
-    seeds = nlp.curvature_colouring(shooting_problem().field_curvature, 8)[0]
+    seeds = _derivatives.curvature_colouring(shooting_problem().field_curvature, 8)[0]
     assert seeds.shape[1] == 3  # instead of one per direction of (state, τ): 8
+
+
+def _codes(problem, z0, params, **options):
+    """`solve`'s result over a batch of start points (one compile)."""
+    opts = nlp.SolverOptions(**options)
+    run = jax.jit(jax.vmap(lambda z, p: nlp.solve(problem, z, p, opts)))
+    return jax.device_get(run(z0, params))
+
+
+def test_result_code_converged_and_max_iterations():
+    a = jnp.asarray([0.1, 2.0])
+    done = _codes(_projection_problem, jnp.zeros((2, 2)), a)
+    assert np.all(done.converged)
+    np.testing.assert_array_equal(done.result, nlp.SolverResult.CONVERGED)
+    cut = _codes(_projection_problem, jnp.zeros((2, 2)), a, max_iterations=1)
+    assert not np.any(cut.converged)
+    np.testing.assert_array_equal(cut.iterations, 1)
+    np.testing.assert_array_equal(cut.result, nlp.SolverResult.MAX_ITERATIONS)
+
+
+def test_result_code_non_finite_stops_at_once():
+    """log(z₀ − 5) is NaN at the start point: no step from there can be finite."""
+
+    def problem(z, a):
+        f = jnp.log(z[0] - a) + z[1] ** 2
+        return f, jnp.zeros(0), jnp.stack([1.0 - z[0] - z[1]])
+
+    r = _codes(problem, jnp.zeros((1, 2)), jnp.asarray([5.0]))
+    np.testing.assert_array_equal(r.result, nlp.SolverResult.NON_FINITE)
+    np.testing.assert_array_equal(r.iterations, 0)
+    assert not r.converged[0]
+
+
+def test_result_code_infeasible_constraint_pair():
+    """z₀ ≥ 1 and z₀ ≤ 0 cannot both hold: the multipliers diverge while the rows stay
+    violated, and the solve stops well before the limit; the consistent pair converges."""
+
+    def problem(z, upper):
+        f = (z[0] - 0.3) ** 2 + z[1] ** 2
+        return f, jnp.zeros(0), jnp.stack([z[0] - 1.0, upper - z[0]])
+
+    r = _codes(problem, jnp.zeros((2, 2)), jnp.asarray([0.0, 2.0]), max_iterations=60)
+    np.testing.assert_array_equal(
+        r.result, [nlp.SolverResult.INFEASIBLE, nlp.SolverResult.CONVERGED]
+    )
+    assert r.iterations[0] < 60 and np.all(np.isfinite(r.z))
+    assert r.max_violation[0] > 0.4 and r.max_violation[1] <= 1e-10
+
+
+@jax.custom_jvp
+def _wrong_square(x):
+    return x**2
+
+
+@_wrong_square.defjvp
+def _wrong_square_jvp(primals, tangents):
+    (x,), (dx,) = primals, tangents
+    return x**2, -2.0 * x * dx  # the derivative's sign flipped: every step climbs
+
+
+def test_result_code_line_search_failure():
+    def problem(z, a):
+        f = _wrong_square(z[0] - a) + _wrong_square(z[1])
+        return f, jnp.zeros(0), jnp.stack([10.0 - z[0]])
+
+    r = _codes(problem, jnp.ones((1, 2)), jnp.asarray([0.2]), max_iterations=8)
+    np.testing.assert_array_equal(r.result, nlp.SolverResult.LINE_SEARCH_FAILURE)
+    np.testing.assert_array_equal(r.iterations, 8)
+    # The same problem with its true derivative converges.
+    good = _codes(_projection_problem, jnp.ones((1, 2)), jnp.asarray([0.2]))
+    np.testing.assert_array_equal(good.result, nlp.SolverResult.CONVERGED)
+
+
+def test_padding_rows_are_not_solved():
+    z0, a = jnp.zeros((3, 2)), jnp.asarray([0.1, 0.2, 2.0])
+    queued = jnp.asarray([True, False, True])
+    r = jax.device_get(
+        jax.jit(lambda z, a, q: nlp.solve_batch(_projection_problem, z, a, queued=q))(z0, a, queued)
+    )
+    np.testing.assert_array_equal(
+        r.result,
+        [nlp.SolverResult.CONVERGED, nlp.SolverResult.NOT_SOLVED, nlp.SolverResult.CONVERGED],
+    )

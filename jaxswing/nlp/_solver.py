@@ -1,4 +1,6 @@
-"""A small dense primal-dual interior-point method with exact second derivatives, in JAX.
+"""A small dense primal-dual interior-point method with exact second derivatives, in JAX: the
+iteration (its named state, the Newton step, the line search, the stopping test and the
+result code), [`solve`][] and the batched [`solve_batch`][].
 
 Solves  min f(z)  s.t.  c(z) = 0,  h(z) ≥ 0  for a few dozen unknowns z, where f, c and h
 are JAX functions of `(z, params)`. It is written to be `vmap`ped over `params` (and the
@@ -7,7 +9,7 @@ start point): every array has a fixed shape and the control flow is `lax.while_l
 The method (after Wächter & Biegler's IPOPT, much simplified):
 - slacks s > 0 turn h(z) ≥ 0 into h(z) − s = 0; the barrier −μ Σ log s keeps them positive;
 - each iteration takes a Newton step on the perturbed KKT conditions with the exact
-  Hessian of the Lagrangian, condensed to an (n + m_eq) system;
+  Hessian of the Lagrangian, condensed to an (n + m_eq) system (`_linalg.kkt_solve`);
 - inertia correction: the Hessian block is shifted by δI so that its projection on the
   null space of ∇c is positive definite (δ exactly from the lowest eigenvalue);
 - fraction-to-the-boundary rule for s and the inequality multipliers λ;
@@ -19,15 +21,20 @@ The method (after Wächter & Biegler's IPOPT, much simplified):
 
 Converged means: constraint violation ≤ `tol_constraint`, scaled dual infeasibility ≤
 `tol_dual` and complementarity ≤ `tol_complementarity`, at the smallest barrier. A problem
-that hits `max_iterations` first is reported with `converged=False`.
+stops otherwise only at `max_iterations`, or at once where its values or first derivatives at
+the current point are not finite (no step from there can be finite), or where the
+multipliers diverge while the constraints stay violated (inconsistent constraints).
+`NLPResult.result` ([`SolverResult`][]) says which, and for a problem stopped by the
+iteration limit whether its last line searches accepted no trial (`LINE_SEARCH_FAILURE`).
+None of this moves an iterate of a problem that converges.
 
-**Derivatives.** A problem is either a black box `problem(z, params) -> (f, c, h)` (first
-derivatives by `jax.jacfwd`, the Hessian of the Lagrangian by `jax.hessian`, i.e. forward
-over reverse, each with n tangents through the whole trajectory rollout), or a
-[`ShootingProblem`][] that exposes the rollout's interval structure. For the latter the
-derivatives are the same numbers (to round-off) at a fraction of the cost: the vector
-field's Jacobian and λ-weighted curvature at every RK4 stage point at once, with respect to
-the interval's own (n_x + n_v) inputs (along the n directions dξ_k/dz instead, where z has
+**Derivatives** (`_derivatives`). A problem is either a black box `problem(z, params) -> (f,
+c, h)` (first derivatives by `jax.jacfwd`, the Hessian of the Lagrangian by `jax.hessian`,
+i.e. forward over reverse, each with n tangents through the whole trajectory rollout), or a
+[`ShootingProblem`][] (`_problem`) that exposes the rollout's interval structure. For the
+latter the derivatives are the same numbers (to round-off) at a fraction of the cost: the
+vector field's Jacobian and λ-weighted curvature at every RK4 stage point at once, with respect
+to the interval's own (n_x + n_v) inputs (along the n directions dξ_k/dz instead, where z has
 fewer entries: a few parameters acting on every interval), chained through the RK4 steps and
 the intervals by small products (the discrete-time first- and second-order adjoint). A
 program then holds one copy of the field's derivatives, not copies inside a differentiated
@@ -44,28 +51,61 @@ second-order correction where there are equalities, then the shorter steps) one 
 one loop around one trial rollout, while any member of a `vmap`ped batch still searches; the
 accepted step is the one the full ladder would pick. The lowest eigenvalue for the inertia
 correction is computed only when a Cholesky factorisation shows that the shift may be
-needed (for a whole batch: if any member needs it). The small dense linear algebra (LU
-with partial pivoting, Householder null space, Cholesky test, Sturm bisection) is plain
-JAX: jaxlib 0.10's batched CPU LAPACK kernels can deadlock XLA's thread pool when several
-run at once (one per device under sharding). [`solve_batch`][] runs a batch a few problems at a
-time (on a CPU one), each lane taking the next problem as soon as its own has stopped.
+needed (for a whole batch: if any member needs it). The small dense linear algebra
+(`_linalg`: LU with partial pivoting, Householder null space, Cholesky test, Sturm bisection)
+is plain JAX: jaxlib 0.10's batched CPU LAPACK kernels can deadlock XLA's thread pool when
+several run at once (one per device under sharding). [`solve_batch`][] runs a batch a few
+problems at a time (on a CPU one), each lane taking the next problem as soon as its own has
+stopped.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import enum
 from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from .._float64 import require_float64
-from ..models import RK4_A, RK4_B, rk4_stages, rk4_steps
+from ._derivatives import _BlackBox, _Shooting
+from ._linalg import _inertia_shift, kkt_solve, least_norm_correction
+from ._problem import ShootingProblem, _Rows
 
 
 @dataclasses.dataclass(frozen=True)
 class SolverOptions:
+    """Tolerances and limits of [`solve`][] (hashable: a static argument of a compiled solver).
+
+    **Fields:**
+    - `max_iterations`: passes of the loop that take a step; a problem not converged by then
+      stops with `converged=False`.
+    - `tol_constraint`: the largest constraint violation max(|c|, |h − s|) of a converged
+      point.
+    - `tol_dual`: the largest scaled dual infeasibility |∇f − J_cᵀy − J_hᵀλ| / s_d of a
+      converged point (s_d ≥ 1 grows with the mean multiplier, as IPOPT's).
+    - `tol_complementarity`: the largest scaled |s·λ| of a converged point; the barrier
+      parameter stops at a tenth of it.
+    - `mu_initial`: the first barrier parameter μ (and the inequality multipliers start at
+      μ/s).
+    - `line_search_steps`: how many step lengths the line search tries after the full step
+      (and its second-order correction): α, α/2, …, the last one taken whatever its merit.
+    - `inertia_floor`: the lowest eigenvalue the Hessian block must have on the null space
+      of J_c (an absolute floor; also the floor of the damping's scale).
+    - `max_step`: the largest entry of a step dz; longer steps are scaled down as a whole.
+    - `debug`: print each pass's errors and each step's length (`jax.debug.print`).
+    - `damping_after`: a step cut to 2^-damping_after of the boundary step or shorter damps
+      the next Hessian (Levenberg-style, ×10 per such step, undone by full steps).
+    - `damping_min`: the first damping, relative to the Hessian's largest diagonal entry.
+    - `failed_searches`: how many line searches in a row, at the last iterations, that
+      accepted no trial make a problem stopped by `max_iterations` a
+      `LINE_SEARCH_FAILURE` (a label only: it stops nothing).
+    - `multiplier_limit`: multipliers beyond it, while the constraints are violated by more
+      than `tol_constraint`, stop the problem as `INFEASIBLE`.
+    """
+
     max_iterations: int = 150
     tol_constraint: float = 1e-10
     tol_dual: float = 1e-7
@@ -75,13 +115,56 @@ class SolverOptions:
     inertia_floor: float = 1e-8
     max_step: float = 10.0
     debug: bool = False
-    damping_after: int = 4  # a step cut to 2^-damping_after or shorter damps the next Hessian
-    damping_min: float = 1e-6  # the first damping, relative to the Hessian's largest diagonal
+    damping_after: int = 4
+    damping_min: float = 1e-6
+    failed_searches: int = 3
+    multiplier_limit: float = 1e20
+
+
+class SolverResult(enum.IntEnum):
+    """Why a problem stopped: the code in `NLPResult.result`.
+
+    - `CONVERGED`: the convergence test passed (`NLPResult.converged`).
+    - `MAX_ITERATIONS`: `max_iterations` passes without convergence, and neither of the next
+      two describes the last point.
+    - `LINE_SEARCH_FAILURE`: stopped at `max_iterations` after `SolverOptions.failed_searches`
+      line searches in a row accepted no trial (the step directions do not decrease the merit
+      function: wrong derivatives, a kink, or round-off).
+    - `INFEASIBLE`: the constraints are violated by more than `tol_constraint` while the
+      multipliers have grown past `SolverOptions.multiplier_limit`; stopped there, at once. No
+      bounded multipliers satisfy the KKT conditions: this is how (locally) inconsistent
+      constraints show in a method without a feasibility restoration phase (degenerate
+      constraints, whose multipliers are unbounded, can show so too).
+    - `NON_FINITE`: the values or first derivatives at the current point are NaN or ±inf;
+      stopped there, at once.
+    - `NOT_SOLVED`: a padding row of [`solve_batch`][] (`queued=False`), never iterated.
+    """
+
+    CONVERGED = 0
+    MAX_ITERATIONS = 1
+    LINE_SEARCH_FAILURE = 2
+    INFEASIBLE = 3
+    NON_FINITE = 4
+    NOT_SOLVED = 5
 
 
 @dataclasses.dataclass(frozen=True)
 class NLPResult:
-    """Solution and convergence report of one problem (a batch when vmapped)."""
+    """Solution and convergence report of one problem (each field with a leading batch axis
+    when vmapped or from [`solve_batch`][]).
+
+    **Fields:**
+    - `z`: the last iterate, (n,).
+    - `objective`: f(z).
+    - `eq_multipliers`: y, (m_eq,), with ∇f = J_cᵀy + J_hᵀλ at a solution.
+    - `ineq_multipliers`: λ ≥ 0, (m_in,); 0 on absent rows (`ineq_active`).
+    - `iterations`: how many steps were taken.
+    - `max_violation`: max(|c(z)|, max(−h(z), 0)), unscaled.
+    - `dual_infeasibility`: max |∇f − J_cᵀy − J_hᵀλ|, unscaled.
+    - `converged`: whether the convergence test passed.
+    - `result`: why it stopped, a [`SolverResult`][] code (int32; compare with
+      `SolverResult.CONVERGED` etc.).
+    """
 
     z: jax.Array
     objective: jax.Array
@@ -91,6 +174,7 @@ class NLPResult:
     max_violation: jax.Array
     dual_infeasibility: jax.Array
     converged: jax.Array
+    result: jax.Array
 
 
 jax.tree_util.register_dataclass(
@@ -100,149 +184,23 @@ jax.tree_util.register_dataclass(
 )
 
 
-@dataclasses.dataclass(frozen=True)
-class _Rows:
-    """The inequalities' Jacobian (m_in, n): `dense` rows, then (optionally) a
-    `ShootingProblem`'s path rows, row (k, i, p) = g[k, i, p] @ sens[k], kept in that factored
-    form. The solver needs only J·dz, Jᵀw and JᵀΣJ; for the path rows these cost
-    N·(n_x + n_v)·n instead of N·(S+1)·n_p·n, and JᵀΣJ is N small blocks
-    Σ_k S_kᵀ (Σ_{i,p} σ g gᵀ) S_k instead of a product over all N·(S+1)·n_p rows."""
+class _State(NamedTuple):
+    """The loop's state for one problem (a pytree; batched leaf by leaf under `vmap`)."""
 
-    dense: jax.Array  # (m_dense, n)
-    g: jax.Array | None = None  # (N, S+1, n_p, n_x + n_v)
-    sens: jax.Array | None = None  # (N, n_x + n_v, n)
-
-    def _split(self, w):
-        m = self.dense.shape[0]
-        return w[:m], (None if self.g is None else w[m:].reshape(self.g.shape[:3]))
-
-    def matvec(self, dz):
-        out = self.dense @ dz
-        if self.g is None:
-            return out
-        path = jnp.einsum("kipb,kb->kip", self.g, self.sens @ dz)
-        return jnp.concatenate([out, path.reshape(-1)])
-
-    def rmatvec(self, w):
-        w_dense, w_path = self._split(w)
-        out = self.dense.T @ w_dense
-        if self.g is None:
-            return out
-        return out + jnp.einsum("kbn,kb->n", self.sens, jnp.einsum("kipb,kip->kb", self.g, w_path))
-
-    def gram(self, sigma):
-        """Jᵀ diag(σ) J."""
-        s_dense, s_path = self._split(sigma)
-        out = self.dense.T @ (s_dense[:, None] * self.dense)
-        if self.g is None:
-            return out
-        blocks = jnp.einsum("kipa,kip,kipb->kab", self.g, s_path, self.g)
-        return out + jnp.einsum("kan,kab,kbm->nm", self.sens, blocks, self.sens)
-
-    def mask(self, active):
-        """The rows where `active` is False set to 0."""
-        a_dense, a_path = self._split(active)
-        dense = jnp.where(a_dense[:, None], self.dense, 0.0)
-        g = None if self.g is None else jnp.where(a_path[..., None], self.g, 0.0)
-        return _Rows(dense, g, self.sens)
-
-    def to_dense(self):
-        if self.g is None:
-            return self.dense
-        path = jnp.einsum("kipb,kbn->kipn", self.g, self.sens)
-        return jnp.concatenate([self.dense, path.reshape(-1, self.dense.shape[1])])
-
-
-jax.tree_util.register_dataclass(_Rows, data_fields=["dense", "g", "sens"], meta_fields=[])
-
-
-@dataclasses.dataclass(frozen=True)
-class ShootingProblem:
-    """A single-shooting problem whose trajectory is a chain of knot intervals.
-
-    With v = `interval_inputs(z, params)` of shape (N, n_v), which must be **linear** in z
-    (e.g. the knot torques that act on each interval), and x_0 = `initial_state(params)`
-    (independent of z), the trajectory is
-
-        X[k] = interval(x_k, v[k], k, params)   (shape (S+1, n_x), X[k][0] = x_k),
-        x_{k+1} = X[k][-1],
-
-    an interval being `substeps` classic RK4 steps (`simulate.rk4_steps`) of
-    dx/dt = vector_field(t, x, v[k], s, params) over [k·Δt, (k+1)·Δt], with Δt =
-    `interval_length(params)` and s ∈ [0, 1] the fraction of the interval (for inputs
-    interpolated across it); the problem is `(f, c, h) = outputs(z, X, params)` with X of
-    shape (N, S+1, n_x), exactly as a black-box problem returns them. The solver
-    differentiates the RK4 steps stage by stage (`_Shooting`), so that its programs hold one
-    copy of the field's derivatives. Calling the instance, `problem(z, params)`,
-    is that black box. Set `affine_constraints` when c and h are affine in (z, X) jointly
-    (terminal states, path bounds on states or controls): the Hessian then skips their
-    (zero) curvature through the outputs; the dynamics' curvature is always included.
-
-    Optionally, the objective's split into a part of z alone and a sum of interval terms,
-
-        f(z, X) = knot_objective(z, params) + Σ_k stage_objective(X[k], v[k], k, params),
-
-    lets the Hessian take the objective's curvature interval by interval too (with the
-    intervals' own n_x + n_v directions instead of n directions through the whole grid).
-    `outputs` still gives the values and first derivatives; the split is used for the
-    Hessian only, so it must be exact (test it against the black box).
-
-    Optionally, `path_constraints(x, v_k, k, i, params) -> (n_p,)` are inequality rows (≥ 0)
-    at every grid state x = X[k][i], **affine** in (x, v_k): they follow the
-    outputs' h rows, in (k, i, p) order, N·(S+1)·n_p of them (mark the ones a problem does
-    not have, e.g. duplicated interval end points, with `solve`'s `ineq_active`). The solver
-    keeps their Jacobian factored through the intervals (`_Rows`), which for a few hundred
-    path rows is much cheaper than the dense rows the same constraints would be in `outputs`.
-
-    Optionally, `field_curvature` lists the pairs (i, j) of w = (x, v_k) in which the field
-    can have second derivatives (∂²f/∂w_i∂w_j ≠ 0 for some row of f; either order, the
-    diagonal included): a structural pattern, which must hold everywhere (test it against
-    `jax.hessian` of the field). The Hessian then takes the curvature of μ·f at every stage
-    point from one Hessian-vector product per colour of the pattern (`curvature_colouring`)
-    instead of one per direction of w; for a muscle leg, 3 instead of 8.
-    """
-
-    vector_field: Callable
-    interval_length: Callable
-    substeps: int
-    initial_state: Callable
-    interval_inputs: Callable
-    outputs: Callable
-    affine_constraints: bool = False
-    knot_objective: Callable | None = None
-    stage_objective: Callable | None = None
-    path_constraints: Callable | None = None
-    field_curvature: tuple[tuple[int, int], ...] | None = None
-
-    def interval(self, x, v_k, k, params):
-        """The states (S+1, n_x) of interval k from x under inputs v_k."""
-        dt = self.interval_length(params)
-        field = lambda t, y, s: self.vector_field(t, y, v_k, s, params)
-        return rk4_steps(field, x, k * dt, dt, self.substeps)
-
-    def rollout(self, z, params):
-        """The states X (N, S+1, n_x) on every interval's grid."""
-        v = self.interval_inputs(z, params)
-
-        def step(x, inputs):
-            k, vk = inputs
-            states = self.interval(x, vk, k, params)
-            return states[-1], states
-
-        _, states = jax.lax.scan(step, self.initial_state(params), (jnp.arange(v.shape[0]), v))
-        return states
-
-    def problem_on(self, z, states, params):
-        """`(f, c, h)` of computed states: the outputs, the path rows after the outputs' h."""
-        f, c, h = self.outputs(z, states, params)
-        if self.path_constraints is None:
-            return f, c, h
-        point = lambda x, vk, k, i: self.path_constraints(x, vk, k, i, params)
-        rows = _at_grid_points(point, states, self.interval_inputs(z, params))
-        return f, c, jnp.concatenate([h, rows.reshape(-1)])
-
-    def __call__(self, z, params):
-        return self.problem_on(z, self.rollout(z, params), params)
+    z: jax.Array  # the iterate, (n,)
+    s: jax.Array  # the inequality slacks, (m_in,)
+    y: jax.Array  # the equality multipliers, (m_eq,)
+    lam: jax.Array  # the inequality multipliers, (m_in,)
+    mu: jax.Array  # the barrier parameter
+    nu: jax.Array  # the ℓ1 merit's penalty parameter (non-decreasing)
+    iteration: jax.Array  # the steps taken so far
+    converged: jax.Array  # the convergence test passed at z
+    stopped: jax.Array  # the problem iterates no further
+    derivatives: Any  # (f, c, h, ∇f, J_c, J_h) at z (zeros before the first pass)
+    payload: Any  # what the accepted trial computed for z (the shooting states) or ()
+    damping: jax.Array  # the Levenberg damping ρ of the next Hessian
+    result: jax.Array  # a `SolverResult` code, final once `stopped`
+    failed_searches: jax.Array  # line searches in a row that accepted no trial
 
 
 def solve(
@@ -273,10 +231,7 @@ def solve(
 def _solve_from(problem, z0, params, options, ineq_active, stopped=False):
     """`solve`, or for `stopped` the start point's result without iterating."""
     init, body, result = _machine(problem, params, z0, options, ineq_active)
-    return result(jax.lax.while_loop(lambda st: ~st[_STOP], body, init(z0, stopped)))
-
-
-_STOP = 8  # where a solver state holds "this problem has stopped"
+    return result(jax.lax.while_loop(lambda st: ~st.stopped, body, init(z0, stopped)))
 
 
 def _machine(problem, params, z0, options, ineq_active):
@@ -341,12 +296,7 @@ def _machine(problem, params, z0, options, ineq_active):
         w = hl + jh.gram(sigma) + damping * jnp.eye(n)
         w = w + _inertia_shift(w, jc, o.inertia_floor) * jnp.eye(n)
         rhs = -grad + jc.T @ y + jh.rmatvec(mu / s - sigma * (h - s))
-        if m_eq:
-            kkt = jnp.block([[w, jc.T], [jc, -1e-14 * jnp.eye(m_eq)]])
-            sol = _solve(kkt, jnp.concatenate([rhs, -c]))
-            dz, dy = sol[:n], -sol[n:]
-        else:
-            dz, dy = _solve(w, rhs), jnp.zeros(0, z.dtype)
+        dz, dy = kkt_solve(w, jc, rhs, c)
         ds = jh.matvec(dz) + (h - s)
         dlam = mu / s - lam - sigma * ds
         if ineq_active is not None:
@@ -381,7 +331,7 @@ def _machine(problem, params, z0, options, ineq_active):
             alpha = a_primal * 0.5 ** jnp.maximum(j - ladder + 1, 0)
             z_t = z + alpha * dz
             if m_eq:
-                soc = jc.T @ _solve(jc @ jc.T + 1e-14 * jnp.eye(m_eq), c_full)
+                soc = least_norm_correction(jc, c_full)
                 z_t = jnp.where(j == 1, z_t - soc, z_t)
             return alpha, z_t
 
@@ -427,13 +377,16 @@ def _machine(problem, params, z0, options, ineq_active):
             jnp.clip(10.0 * rho, o.damping_min, 1e6),
             jnp.where(full, jnp.where(rho > o.damping_min, 0.1 * rho, 0.0), rho),
         )
-        return z_new, s_new, y_new, lam_new, nu, pay_new, rho_new
+        return z_new, s_new, y_new, lam_new, nu, pay_new, rho_new, ok
+
+    def finite(d):
+        return jnp.all(jnp.stack([jnp.all(jnp.isfinite(a)) for a in jax.tree.leaves(d)]))
 
     def body(state):
         """The derivatives at the current point, its convergence test and barrier update, then
         (unless it stops there) one step: a program holds one copy of the derivatives."""
-        z, s, y, lam, mu, nu, it, _, _, _, pay, rho = state
-        d, cache = derivatives(z, pay)
+        z, s, y, lam, mu, nu, it = state[:7]
+        d, cache = derivatives(z, state.payload)
         _, c, h, grad, jc, jh = d
         first = it == 0
         e_mu = errors(grad, jc, jh, c, h, s, y, lam, mu)
@@ -460,17 +413,54 @@ def _machine(problem, params, z0, options, ineq_active):
                 e_comp,
                 d[0],
             )
-        stop = done | (it >= o.max_iterations)
+        # Non-finite values or first derivatives admit no finite step: stop there. (A
+        # non-finite trial is never accepted by the line search, but its last trial is
+        # taken whatever its merit.)
+        broken = ~finite(d)
+        # Without a feasibility restoration phase, locally inconsistent constraints show as
+        # multipliers that grow without bound while the violation stays; the iterates end in
+        # overflow if continued.
+        diverged = (jnp.maximum(_amax(y), _amax(lam)) > o.multiplier_limit) & (
+            e_primal > o.tol_constraint
+        )
+        limit = it >= o.max_iterations
+        stop = done | broken | diverged | limit
+        code = jnp.select(
+            [done, broken, diverged, state.failed_searches >= o.failed_searches],
+            [
+                SolverResult.CONVERGED,
+                SolverResult.NON_FINITE,
+                SolverResult.INFEASIBLE,
+                SolverResult.LINE_SEARCH_FAILURE,
+            ],
+            SolverResult.MAX_ITERATIONS,
+        ).astype(jnp.int32)
 
         # A step only while one is needed (for a vmapped batch: while any member needs one).
         def stepped(carry):
-            z, s, y, lam, nu, pay, rho = carry[0]
+            z, s, y, lam, nu, pay, rho, _ = carry[0]
             return step(z, s, y, lam, mu, nu, rho, d, cache, pay), jnp.asarray(True)
 
-        (z, s, y, lam, nu, pay, rho), _ = jax.lax.while_loop(
-            lambda carry: ~carry[1], stepped, ((z, s, y, lam, nu, pay, rho), stop)
+        carry = (z, s, y, lam, nu, state.payload, state.damping, jnp.asarray(True))
+        (z, s, y, lam, nu, pay, rho, ok), _ = jax.lax.while_loop(
+            lambda carry: ~carry[1], stepped, (carry, stop)
         )
-        return z, s, y, lam, mu, nu, it + jnp.where(stop, 0, 1), done, stop, d, pay, rho
+        return _State(
+            z=z,
+            s=s,
+            y=y,
+            lam=lam,
+            mu=mu,
+            nu=nu,
+            iteration=it + jnp.where(stop, 0, 1),
+            converged=done,
+            stopped=stop,
+            derivatives=d,
+            payload=pay,
+            damping=rho,
+            result=jnp.where(stop, code, state.result),
+            failed_searches=jnp.where(ok, 0, state.failed_searches + 1),
+        )
 
     def init(z0, stopped=False):
         values0, pay0 = ev.values(z0)
@@ -482,36 +472,46 @@ def _machine(problem, params, z0, options, ineq_active):
             lambda a: jnp.zeros(a.shape, a.dtype), jax.eval_shape(lambda: derivatives(z0, pay0)[0])
         )
         lam0 = o.mu_initial / s0
-        return (
-            z0,
-            s0,
-            jnp.zeros(m_eq, dtype),
-            jnp.where(active, lam0, 0.0) if ineq_active is not None else lam0,
-            jnp.asarray(o.mu_initial, dtype),
-            jnp.asarray(1.0, dtype),
-            jnp.asarray(0),
-            jnp.asarray(False),
-            jnp.asarray(stopped),
-            d0,
-            pay0,
-            jnp.asarray(0.0, dtype),
+        return _State(
+            z=z0,
+            s=s0,
+            y=jnp.zeros(m_eq, dtype),
+            lam=jnp.where(active, lam0, 0.0) if ineq_active is not None else lam0,
+            mu=jnp.asarray(o.mu_initial, dtype),
+            nu=jnp.asarray(1.0, dtype),
+            iteration=jnp.asarray(0),
+            converged=jnp.asarray(False),
+            stopped=jnp.asarray(stopped),
+            derivatives=d0,
+            payload=pay0,
+            damping=jnp.asarray(0.0, dtype),
+            result=jnp.asarray(
+                jnp.where(stopped, SolverResult.NOT_SOLVED, SolverResult.MAX_ITERATIONS),
+                jnp.int32,
+            ),
+            failed_searches=jnp.asarray(0),
         )
 
     def result(state):
-        z, _, y, lam, _, _, it, done, _, d, _, _ = state
-        f, c, h, grad, jc, jh = d
+        f, c, h, grad, jc, jh = state.derivatives
+        y, lam = state.y, state.lam
         return NLPResult(
-            z=z,
+            z=state.z,
             objective=f,
             eq_multipliers=y,
             ineq_multipliers=lam,
-            iterations=it,
+            iterations=state.iteration,
             max_violation=jnp.maximum(_amax(c), jnp.max(-h, initial=0.0)),
             dual_infeasibility=jnp.max(jnp.abs(grad - jc.T @ y - jh.rmatvec(lam))),
-            converged=done,
+            converged=state.converged,
+            result=state.result,
         )
 
     return init, body, result
+
+
+def _amax(x):
+    return jnp.max(jnp.abs(x), initial=0.0)
 
 
 def default_lanes() -> int:
@@ -579,513 +579,21 @@ def solve_batch(
     def advance(carry):
         states, lane_rows, next_row = carry
         current = rows(states, lane_rows)
-        passed = jax.vmap(lambda st, p, a: machine(p, a, st[0])[1](st))(
+        passed = jax.vmap(lambda st, p, a: machine(p, a, st.z)[1](st))(
             current, rows(params, lane_rows), acts[lane_rows]
         )
-        idle = current[_STOP]  # a lane whose problem had stopped (the queue's tail)
+        idle = current.stopped  # a lane whose problem had stopped (the queue's tail)
 
         def keep(new, old):
             return jnp.where(idle.reshape(idle.shape + (1,) * (new.ndim - 1)), old, new)
 
         passed = jax.tree.map(keep, passed, current)
         states = jax.tree.map(lambda x, v: x.at[lane_rows].set(v), states, passed)
-        free = passed[_STOP]
+        free = passed.stopped
         row = next_row + jnp.cumsum(free) - 1
         refill = free & (row < q)
         return states, jnp.where(refill, row, lane_rows), next_row + jnp.sum(refill)
 
     start = (states, jnp.arange(lanes), jnp.asarray(lanes))
-    states, _, _ = jax.lax.while_loop(lambda c: ~jnp.all(c[0][_STOP]), advance, start)
-    return jax.vmap(lambda st, p, a: machine(p, a, st[0])[2](st))(states, params, acts)
-
-
-class _BlackBox:
-    """Derivatives of `problem(z, params)` by plain forward and forward-over-reverse AD."""
-
-    def __init__(self, problem, params):
-        self.problem, self.params = problem, params
-
-    def fch(self, z):
-        f, c, h = self.problem(z, self.params)
-        return jnp.concatenate([f[None], c, h])
-
-    def values(self, z):
-        return self.fch(z), ()
-
-    def derivatives(self, z, cache):
-        return self.fch(z), jax.jacfwd(self.fch)(z), (), ()
-
-    def hessian(self, z, weights, cache):
-        return jax.hessian(lambda z: weights @ self.fch(z))(z)
-
-
-class _Shooting:
-    """Exact derivatives of a `ShootingProblem` from its knot intervals (module docstring).
-
-    Notation: ξ_k = (x_k, v_k) are interval k's inputs, Ψ_k(ξ) its states (S+1, n_x),
-    J_k = ∂Ψ_k/∂ξ, and S_k = dξ_k/dz (n_x + n_v, n) the sensitivities, chained by
-    S_{k+1}[:n_x] = J_k[-1] S_k. The states' sensitivities are X_z[k, i] = J_k[i] S_k.
-
-    For a Lagrangian G(z, X(z)) with a = ∂G/∂X, the backward adjoint β_k = Σ_i J_k[i, :, :n_x]ᵀ ã_k[i],
-    ã_k = a_k plus β_{k+1} on the interval's last point, gives
-
-        ∇²G = Vᵀ ∇²_{(z,X)}G V + Σ_k S_kᵀ ∇²_ξ(ã_k · Ψ_k)(ξ_k) S_k,    V = (I; X_z),
-
-    where the first term is the curvature of the outputs (no rollout inside; only the
-    objective's when the constraints are affine in (z, X)) and the second that of the
-    dynamics: RK4 is linear in its slopes, so ∇²_ξ(ã_k · Ψ_k) is the sum over its stage
-    points of Wᵀ ∇²(μ · f) W, with μ the adjoint of the stage's slope and W = ∂(y, v_k)/∂ξ_k
-    the point's sensitivity (`_interval_jacobians`), all stage points at once. The
-    objective's gradient is one reverse pass through the outputs; the constraints' Jacobian
-    is forward mode through the outputs along V.
-    """
-
-    def __init__(self, problem: ShootingProblem, params, z0):
-        self.p, self.params = problem, params
-        # interval_inputs is linear: its Jacobian (N, n_v, n) is a constant.
-        self.vz = jax.jacfwd(lambda z: problem.interval_inputs(z, params))(z0)
-        # Whether the outputs themselves have curvature along X that the Hessian must take
-        # through the states' sensitivities (all but a split objective with affine constraints).
-        self.curved_outputs = problem.stage_objective is None or not problem.affine_constraints
-
-    def _out(self, z, states):
-        f, c, h = self.p.outputs(z, states, self.params)
-        return jnp.concatenate([f[None], c, h])
-
-    def _values(self, z, states):
-        f, c, h = self.p.problem_on(z, states, self.params)
-        return jnp.concatenate([f[None], c, h])
-
-    def _objective(self, z, states):
-        return self.p.outputs(z, states, self.params)[0]
-
-    def _constraints(self, z, states):
-        _, c, h = self.p.outputs(z, states, self.params)
-        return jnp.concatenate([c, h])
-
-    def values(self, z):
-        states = self.p.rollout(z, self.params)
-        return self._values(z, states), states
-
-    @staticmethod
-    def _state_sensitivities(jac_int, sens):
-        return jnp.einsum("kiab,kbn->nkia", jac_int, sens)  # (n, N, S+1, n_x)
-
-    def derivatives(self, z, states):
-        if states is None:
-            states = self.p.rollout(z, self.params)
-        n = z.shape[0]
-        v = self.p.interval_inputs(z, self.params)
-        nx = states.shape[-1]
-        ks = jnp.arange(states.shape[0])
-        jac_int, nodes = self._interval_jacobians(states, v)  # (N, S+1, n_x, n_x + n_v)
-
-        def chain(dx, inputs):
-            jk, vzk = inputs
-            sk = jnp.concatenate([dx, vzk], axis=0)
-            return jk[-1] @ sk, sk
-
-        _, sens = jax.lax.scan(chain, jnp.zeros((nx, n), z.dtype), (jac_int, self.vz))
-        xz = self._state_sensitivities(jac_int, sens)
-        if self.p.stage_objective is not None:
-            # The split objective's gradient: the knot part's, plus each interval's chained
-            # back through its inputs (no pass through the whole grid).
-            f = self._objective(z, states)
-            stage = lambda x, v, k: self.p.stage_objective(x, v, k, self.params)
-            gx, gv = jax.vmap(jax.grad(stage, argnums=(0, 1)))(states, v, ks)
-            g_xi = jnp.einsum("kiab,kia->kb", jac_int, gx) + jnp.pad(gv, ((0, 0), (nx, 0)))
-            grad = jax.grad(lambda z: self.p.knot_objective(z, self.params))(z) + jnp.einsum(
-                "kb,kbn->n", g_xi, sens
-            )
-        else:
-            f, f_vjp = jax.vjp(self._objective, z, states)
-            gz, gx = f_vjp(jnp.ones_like(f))
-            grad = gz + jnp.einsum("kia,nkia->n", gx, xz)
-        ch, lin = jax.linearize(self._constraints, z, states)
-        jac_ch = jax.vmap(lin)(jnp.eye(n, dtype=z.dtype), xz)  # (n, m_eq + m_out)
-        values = jnp.concatenate([f[None], ch])
-        jac = jnp.concatenate([grad[None], jac_ch.T])
-        path = ()
-        if self.p.path_constraints is not None:
-            # Row (k, i, p) of the path constraints is g[k, i, p] @ S_k, with
-            # g = ∂path/∂x J_k[i] + ∂path/∂v (constant factors of an affine constraint).
-            point = lambda x, vk, k, i: self.p.path_constraints(x, vk, k, i, self.params)
-            rows, (dx, dv) = _at_grid_points(
-                lambda *a: (point(*a), jax.jacfwd(point, argnums=(0, 1))(*a)), states, v
-            )  # (N, S+1, n_p); (N, S+1, n_p, n_x), (N, S+1, n_p, n_v)
-            values = jnp.concatenate([values, rows.reshape(-1)])
-            g = jnp.einsum("kipa,kiab->kipb", dx, jac_int) + jnp.pad(
-                dv, ((0, 0), (0, 0), (0, 0), (nx, 0))
-            )
-            path = (g, sens)
-        # Not carrying the states' sensitivities through the solver's loop when the Hessian does
-        # not need them saves n·N·(S+1)·n_x per problem.
-        cache = (states, v, jac_int, sens, xz if self.curved_outputs else None, nodes)
-        return values, jac, path, cache
-
-    def _field_at(self, v_k, y, t, s):
-        """The vector field at a stage point."""
-        return self.p.vector_field(t, y, v_k, s, self.params)
-
-    def _field_jacobian(self, v_k, y, t, s):
-        """∂f/∂(y, v_k) at a stage point, (n_x, n_x + n_v)."""
-        jy, jv = jax.jacfwd(self._field_at, argnums=(1, 0))(v_k, y, t, s)
-        return jnp.concatenate([jy, jv], axis=1)
-
-    def _interval_jacobians(self, states, v):
-        """J_k[i] = ∂X[k][i]/∂ξ_k (N, S+1, n_x, n_x + n_v), stage by stage.
-
-        Every RK4 stage point (t, y, s) of every step is recomputed from the grid states at
-        once, the field's Jacobian F = ∂f/∂(y, v_k) taken there at once, and the
-        sensitivities chained through the steps by the RK4 recurrence (small products). The
-        stage points, the field's Jacobians there and the points' sensitivities ∂y/∂ξ_k are
-        what the Hessian needs (`nodes`)."""
-        n_int, s1, nx = states.shape
-        nv = v.shape[1]
-        m = nx + nv
-        steps = s1 - 1
-        dt = self.p.interval_length(self.params)
-        h = dt / steps
-
-        def stage_points(x, v_k, k, i):
-            field = lambda t, y, s: self.p.vector_field(t, y, v_k, s, self.params)
-            return rk4_stages(field, x, k * dt, dt, steps, i, points=True)[1]
-
-        ks, iis = jnp.arange(n_int), jnp.arange(steps)
-        t, y, s = jax.vmap(jax.vmap(stage_points, (0, None, None, 0)), (0, 0, 0, None))(
-            states[:, :-1], v, ks, iis
-        )  # (N, S, 4), (N, S, 4, n_x), (N, S, 4)
-        jac_f = _at_nodes(self._field_jacobian, (v,), y, t, s)  # (N, S, 4, n_x, m)
-        inputs = jnp.broadcast_to(jnp.eye(nv, m, nx, dtype=states.dtype), (n_int, nv, m))
-
-        def chain(x_sens, jac_i):  # x_sens (N, n_x, m): ∂x_i/∂ξ; jac_i (N, 4, n_x, m)
-            def stage(j, y_sens):
-                return jnp.einsum("kab,kbc->kac", jac_i[:, j], jnp.concatenate([y_sens, inputs], 1))
-
-            y_sens, slopes = [x_sens], [stage(0, x_sens)]
-            for j in range(1, 4):
-                y_sens.append(x_sens + RK4_A[j] * h * slopes[-1])
-                slopes.append(stage(j, y_sens[-1]))
-            x_next = x_sens + h * sum(b * k for b, k in zip(RK4_B, slopes))
-            return x_next, (x_next, jnp.stack(y_sens, 1))
-
-        first = jnp.broadcast_to(jnp.eye(nx, m, dtype=states.dtype), (n_int, nx, m))
-        _, (x_sens, y_sens) = jax.lax.scan(chain, first, jac_f.swapaxes(0, 1))
-        jac_int = jnp.concatenate([first[:, None], x_sens.swapaxes(0, 1)], axis=1)
-        return jac_int, (t, y, s, jac_f, y_sens.swapaxes(0, 1))  # y_sens (N, S, 4, n_x, m)
-
-    def hessian(self, z, weights, cache):
-        states, v, jac_int, sens, xz, nodes = cache
-        nx = states.shape[-1]
-        ks = jnp.arange(states.shape[0])
-        n = z.shape[0]
-
-        # a = ∂G/∂X for the whole Lagrangian (the constraints' multipliers weight the curvature
-        # of the dynamics even where the constraints are affine in the states).
-        _, values_vjp = jax.vjp(self._values, z, states)
-        _, a = values_vjp(weights)
-        # The path rows are affine in (x, v): beyond a, they add no curvature of their own.
-        weights = weights[: jax.eval_shape(self._out, z, states).shape[0]]
-
-        split = self.p.stage_objective is not None
-        # Curvature of the outputs along V = (I; X_z): the objective's only, if the constraints
-        # are affine in (z, X); with a split objective, only what the knot part and the
-        # (non-affine) constraints have.
-        if split:
-            h_out = weights[0] * jax.hessian(lambda z: self.p.knot_objective(z, self.params))(z)
-            lagrangian = (
-                None
-                if self.p.affine_constraints
-                else (lambda z, x: weights[1:] @ self._constraints(z, x))
-            )
-        elif self.p.affine_constraints:
-            h_out, lagrangian = 0.0, lambda z, x: weights[0] * self._objective(z, x)
-        else:
-            h_out, lagrangian = 0.0, lambda z, x: weights @ self._out(z, x)
-        assert (lagrangian is not None) == self.curved_outputs
-        if lagrangian is not None:
-            _, hvp = jax.linearize(jax.grad(lagrangian, argnums=(0, 1)), z, states)
-            kz, kx = jax.vmap(hvp)(jnp.eye(n, dtype=z.dtype), xz)
-            h_out = h_out + kz + jnp.einsum("jkia,nkia->jn", kx, xz)
-
-        # Backward adjoint over the intervals, then each interval's weighted curvature.
-        def back(beta, inputs):
-            jk, ak = inputs
-            at = ak.at[-1].add(beta)
-            return jnp.einsum("iab,ia->b", jk[..., :nx], at), at
-
-        _, a_tilde = jax.lax.scan(back, jnp.zeros(nx, z.dtype), (jac_int, a), reverse=True)
-
-        # Within each interval, backward through its steps: the adjoint μ of every stage slope.
-        t, y, s, jac_f, y_sens = nodes
-        h = self.p.interval_length(self.params) / self.p.substeps
-
-        def back_steps(lam, inputs):  # lam = λ_{i+1}, the adjoint of the step's end state
-            jac_i, a_i = inputs
-            fy = jac_i[..., :nx]
-            mu = [None, None, None, h * RK4_B[3] * lam]
-            for j in (2, 1, 0):
-                mu[j] = h * RK4_B[j] * lam + RK4_A[j + 1] * h * jnp.einsum(
-                    "kab,ka->kb", fy[:, j + 1], mu[j + 1]
-                )
-            lam_i = a_i + lam + sum(jnp.einsum("kab,ka->kb", fy[:, j], mu[j]) for j in range(4))
-            return lam_i, jnp.stack(mu, 1)
-
-        _, mu = jax.lax.scan(
-            back_steps,
-            a_tilde[:, -1],
-            (jac_f.swapaxes(0, 1), a_tilde[:, :-1].swapaxes(0, 1)),
-            reverse=True,
-        )
-        mu = mu.swapaxes(0, 1)  # (N, S, 4, n_x)
-
-        # The curvature is that of μ·f at every stage point along the point's sensitivities
-        # (second-order adjoint: RK4 is linear in its slopes), in the interval's n_x + n_v
-        # directions, or along S_k's n where z has fewer entries (a few parameters acting on
-        # every interval).
-        nv = v.shape[1]
-        project = n < nx + nv
-        inputs = jnp.eye(nv, nx + nv, nx, dtype=z.dtype)  # ∂v_k/∂ξ_k
-
-        colouring = None
-        if self.p.field_curvature is not None:
-            seeds, rows, cols, mask = curvature_colouring(self.p.field_curvature, nx + nv)
-            # Colour by colour only where that is fewer products than the directions.
-            if seeds.shape[1] < (n if project else nx + nv):
-                colouring = jnp.asarray(seeds, z.dtype), rows, cols, jnp.asarray(mask, z.dtype)
-
-        def node_curvature(v_k, sens_k, y, t, s, mu, y_sens):
-            tangents = jnp.concatenate([y_sens, inputs])  # ∂(y, v_k)/∂ξ_k
-            if project:
-                tangents = tangents @ sens_k
-            grad = jax.grad(lambda w: mu @ self._field_at(w[nx:], w[:nx], t, s))
-            w = jnp.concatenate([y, v_k])
-            hvp = jax.vmap(lambda d: jax.jvp(grad, (w,), (d,))[1], in_axes=1, out_axes=1)
-            if colouring is None:
-                return tangents.T @ hvp(tangents)
-            seeds, rows, cols, mask = colouring
-            h_w = hvp(seeds)[rows, cols] * mask  # ∇²_w(μ·f), (n_x + n_v)²
-            return tangents.T @ h_w @ tangents
-
-        per_node = _at_nodes(node_curvature, (v, sens), y, t, s, mu, y_sens)
-        curvature = jnp.sum(per_node, axis=(1, 2))
-        if split:
-            stage = lambda x, v, k: self.p.stage_objective(x, v, k, self.params)
-            # ã carries the stage terms' first derivatives (they are part of a); their own
-            # curvature along the interval's state and input sensitivities adds to it.
-            tx, tv = jac_int, jnp.broadcast_to(inputs, (ks.shape[0], *inputs.shape))
-            if project:
-                tx = jnp.einsum("kiab,kbn->kian", tx, sens)
-                tv = jnp.einsum("kab,kbn->kan", tv, sens)
-
-            def stage_curvature(x, v_k, k, tx, tv):
-                grad = jax.grad(lambda x, v_k: stage(x, v_k, k), argnums=(0, 1))
-                hx, hv = jax.vmap(
-                    lambda dx, dv: jax.jvp(grad, (x, v_k), (dx, dv))[1],
-                    in_axes=(2, 1),
-                    out_axes=(2, 1),
-                )(tx, tv)
-                return jnp.einsum("iac,iad->cd", tx, hx) + tv.T @ hv
-
-            curvature = curvature + weights[0] * jax.vmap(stage_curvature)(states, v, ks, tx, tv)
-        if project:
-            h_dyn = jnp.sum(curvature, axis=0)
-        else:
-            h_dyn = jnp.einsum("kbn,kbc,kcm->nm", sens, curvature, sens)
-        return h_out + 0.5 * (h_dyn + h_dyn.T)
-
-
-def curvature_colouring(pairs, m):
-    """Seeds and recovery of a symmetric (m, m) matrix H with the nonzero `pairs` from H·D.
-
-    Columns that share a colour are summed into one seed column of D (m, c); entry H[i, j] is
-    then read off (H·D)[i, colour(j)] where no other column of j's colour has a nonzero in row
-    i, or else, by symmetry, off (H·D)[j, colour(i)]. A greedy colouring, most-connected
-    columns first, under exactly that condition (a symmetric "star"-like colouring, as in
-    Gebremedhin, Manne & Pothen, SIAM Review 2005).
-
-    **Returns:** `(seeds, rows, cols, mask)` as numpy arrays: H = (H·D)[rows, cols] · mask.
-    """
-    pattern = np.zeros((m, m), bool)
-    for i, j in pairs:
-        pattern[i, j] = pattern[j, i] = True
-    colour = np.full(m, -1)
-
-    def source(i, j):  # where H[i, j] is read, if anywhere
-        for row, col in ((i, j), (j, i)):
-            mates = (colour == colour[col]) & (np.arange(m) != col)
-            if not np.any(pattern[row] & mates):
-                return row, colour[col]
-        return None
-
-    def recoverable():
-        done = colour >= 0
-        return all(
-            source(i, j) is not None for i, j in zip(*np.nonzero(pattern)) if done[i] and done[j]
-        )
-
-    for j in sorted(range(m), key=lambda j: -pattern[j].sum()):
-        colour[j] = 0
-        while not recoverable():
-            colour[j] += 1
-    seeds = np.zeros((m, colour.max() + 1))
-    seeds[np.arange(m), colour] = 1.0
-    rows, cols = np.zeros((m, m), int), np.zeros((m, m), int)
-    for i, j in zip(*np.nonzero(pattern)):
-        rows[i, j], cols[i, j] = source(i, j)
-    return seeds, rows, cols, pattern.astype(float)
-
-
-def _at_nodes(fn, per_interval, *nodes):
-    """`fn(*per_interval_k, *node)` at every RK4 stage point (N, S, 4, ...) of the intervals;
-    `per_interval` is a tuple of arrays with a leading axis N."""
-    axes = (None,) * len(per_interval) + (0,) * len(nodes)
-    per_step = jax.vmap(jax.vmap(fn, in_axes=axes), in_axes=axes)
-    return jax.vmap(per_step)(*per_interval, *nodes)
-
-
-def _at_grid_points(fn, states, v):
-    """`fn(x, v_k, k, i)` at every grid state X[k][i], (N, S+1, ...)."""
-    n, s1 = states.shape[:2]
-    per_interval = jax.vmap(fn, in_axes=(0, None, None, 0))
-    return jax.vmap(per_interval, in_axes=(0, 0, 0, None))(states, v, jnp.arange(n), jnp.arange(s1))
-
-
-def _amax(x):
-    return jnp.max(jnp.abs(x), initial=0.0)
-
-
-def _inertia_shift(w, jc, floor):
-    """Smallest δ ≥ 0 making w + δI positive definite on the null space of `jc`."""
-    n = w.shape[0]
-    m = jc.shape[0]
-    basis = _null_space(jc) if m else jnp.eye(n, dtype=w.dtype)
-    reduced = basis.T @ w @ basis
-    sym = 0.5 * (reduced + reduced.T)
-    # A Cholesky factorisation of sym − floor·I succeeds iff the lowest eigenvalue exceeds the
-    # floor, where the shift is 0; only otherwise (for a whole vmapped batch: if any member
-    # needs it) compute the lowest eigenvalue.
-    positive = _is_positive_definite(sym - floor * jnp.eye(sym.shape[0], dtype=w.dtype))
-    lowest, _ = jax.lax.while_loop(
-        lambda carry: ~carry[1],
-        lambda carry: (_lowest_eigenvalue(sym), jnp.asarray(True)),
-        (jnp.asarray(floor, w.dtype), positive),
-    )
-    # An absolute floor: scaling it by the largest diagonal entry would let one active bound
-    # (Σ = λ/s → ∞) shift every other direction and turn Newton into gradient descent.
-    return jnp.maximum(0.0, floor - lowest)
-
-
-# Small dense linear algebra in plain JAX. jaxlib 0.10's CPU LAPACK kernels split a batch over
-# XLA's intra-op thread pool and block on it, which deadlocks when as many of them run at once
-# as the pool has threads (e.g. one per CPU device under `jax.shard_map`, or inside concurrent
-# loop bodies); these loops over a few dozen rows vectorise over the batch instead.
-
-
-def _solve(a, b):
-    """x with a x = b: Gaussian elimination with partial pivoting."""
-    n = a.shape[0]
-    idx = jnp.arange(n)
-    ab = jnp.concatenate([a, b[:, None]], axis=1)
-
-    def eliminate(k, ab):
-        p = jnp.argmax(jnp.where(idx >= k, jnp.abs(ab[:, k]), -1.0))
-        row_k, row_p = ab[k], ab[p]
-        ab = ab.at[p].set(row_k).at[k].set(row_p)
-        factors = jnp.where(idx > k, ab[:, k] / ab[k, k], 0.0)
-        return ab - factors[:, None] * ab[k][None, :]
-
-    ab = jax.lax.fori_loop(0, n, eliminate, ab)
-
-    def substitute(i, x):
-        k = n - 1 - i
-        return x.at[k].set((ab[k, n] - ab[k, :n] @ x) / ab[k, k])
-
-    return jax.lax.fori_loop(0, n, substitute, jnp.zeros(n, ab.dtype))
-
-
-def _null_space(jc):
-    """An orthonormal basis (n, n − m) of the null space of jc (m, n), by Householder QR."""
-    m, n = jc.shape
-    idx = jnp.arange(n)
-    q, r = jnp.eye(n, dtype=jc.dtype), jc.T
-    for j in range(m):
-        x = jnp.where(idx >= j, r[:, j], 0.0)
-        alpha = -jnp.where(x[j] >= 0, 1.0, -1.0) * jnp.sqrt(x @ x)
-        v = x.at[j].add(-alpha)
-        vv = v @ v
-        beta = jnp.where(vv > 0, 2.0 / jnp.where(vv > 0, vv, 1.0), 0.0)
-        r = r - beta * jnp.outer(v, v @ r)
-        q = q - beta * jnp.outer(q @ v, v)
-    return q[:, m:]
-
-
-def _is_positive_definite(a):
-    """Whether a Cholesky factorisation of the symmetric `a` succeeds."""
-    n = a.shape[0]
-    idx = jnp.arange(n)
-
-    def step(k, carry):
-        a, ok = carry
-        d = a[k, k]
-        ok = ok & (d > 0)
-        col = jnp.where(idx > k, a[:, k], 0.0) / jnp.sqrt(jnp.where(d > 0, d, 1.0))
-        return a - jnp.outer(col, col), ok
-
-    # Rolled: unrolled, its n steps were about a tenth of eq. 3's kernels (compile time) and
-    # saved no measurable run time.
-    _, ok = jax.lax.fori_loop(0, n, step, (a, jnp.asarray(True)))
-    return ok
-
-
-def _lowest_eigenvalue(a, shifts: int = 15, rounds: int = 16):
-    """The smallest eigenvalue of the symmetric `a`: Householder tridiagonalisation, then
-    Sturm-sequence multisection (`shifts` trial points per round, 16^`rounds` ≫ 2^52)."""
-    n = a.shape[0]
-    if n == 1:
-        return a[0, 0]
-    idx = jnp.arange(n)
-
-    def tridiagonalise(k, a):
-        x = jnp.where(idx > k, a[:, k], 0.0)
-        alpha = -jnp.where(x[k + 1] >= 0, 1.0, -1.0) * jnp.sqrt(x @ x)
-        v = x.at[k + 1].add(-alpha)
-        vv = v @ v
-        beta = jnp.where(vv > 0, 2.0 / jnp.where(vv > 0, vv, 1.0), 0.0)
-        p = beta * (a @ v)
-        w = p - 0.5 * beta * (p @ v) * v
-        return a - jnp.outer(v, w) - jnp.outer(w, v)
-
-    t = jax.lax.fori_loop(0, n - 2, tridiagonalise, a)
-    d = jnp.diagonal(t)
-    e = jnp.diagonal(t, 1)
-    e2 = e * e
-    radius = jnp.concatenate([jnp.abs(e), jnp.zeros(1, a.dtype)]) + jnp.concatenate(
-        [jnp.zeros(1, a.dtype), jnp.abs(e)]
-    )
-    lo, hi = jnp.min(d - radius), jnp.max(d + radius)
-    scale = jnp.maximum(jnp.maximum(jnp.abs(lo), jnp.abs(hi)), jnp.finfo(a.dtype).tiny)
-    pivmin = jnp.finfo(a.dtype).tiny * jnp.maximum(1.0, jnp.max(e2, initial=0.0))
-
-    def count_below(sigma):  # eigenvalues < σ, for each σ of a vector (Sturm count)
-        def step(i, carry):
-            q, count = carry
-            q = d[i] - sigma - jnp.where(i > 0, e2[jnp.maximum(i - 1, 0)] / q, 0.0)
-            q = jnp.where(jnp.abs(q) < pivmin, -pivmin, q)
-            return q, count + (q < 0)
-
-        init = (jnp.ones_like(sigma), jnp.zeros(sigma.shape, jnp.int32))
-        return jax.lax.fori_loop(0, n, step, init)[1]
-
-    def bisect(_, bracket):
-        lo, hi = bracket
-        sigma = lo + (hi - lo) * jnp.arange(1, shifts + 1, dtype=a.dtype) / (shifts + 1)
-        below = count_below(sigma) >= 1
-        first = jnp.argmax(below)
-        any_below = jnp.any(below)
-        new_lo = jnp.where(any_below, jnp.where(first > 0, sigma[first - 1], lo), sigma[-1])
-        new_hi = jnp.where(any_below, sigma[first], hi)
-        return new_lo, new_hi
-
-    lo, hi = jax.lax.fori_loop(0, rounds, bisect, (lo - 1e-15 * scale, hi + 1e-15 * scale))
-    return 0.5 * (lo + hi)
+    states, _, _ = jax.lax.while_loop(lambda c: ~jnp.all(c[0].stopped), advance, start)
+    return jax.vmap(lambda st, p, a: machine(p, a, st.z)[2](st))(states, params, acts)

@@ -1,0 +1,358 @@
+"""Exact first and second derivatives of a problem: plain AD of a black box (`_BlackBox`), or
+the structured shooting derivatives of a [`ShootingProblem`][] (`_Shooting`): the interval
+Jacobians chained through the RK4 stages, the discrete first- and second-order adjoint, and
+the curvature colouring of the vector field (`curvature_colouring`)."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..models import RK4_A, RK4_B, rk4_stages
+from ._problem import ShootingProblem, _at_grid_points
+
+
+class _BlackBox:
+    """Derivatives of `problem(z, params)` by plain forward and forward-over-reverse AD."""
+
+    def __init__(self, problem, params):
+        self.problem, self.params = problem, params
+
+    def fch(self, z):
+        f, c, h = self.problem(z, self.params)
+        return jnp.concatenate([f[None], c, h])
+
+    def values(self, z):
+        return self.fch(z), ()
+
+    def derivatives(self, z, cache):
+        return self.fch(z), jax.jacfwd(self.fch)(z), (), ()
+
+    def hessian(self, z, weights, cache):
+        return jax.hessian(lambda z: weights @ self.fch(z))(z)
+
+
+class _Shooting:
+    """Exact derivatives of a `ShootingProblem` from its knot intervals (module docstring).
+
+    Notation: ξ_k = (x_k, v_k) are interval k's inputs, Ψ_k(ξ) its states (S+1, n_x),
+    J_k = ∂Ψ_k/∂ξ, and S_k = dξ_k/dz (n_x + n_v, n) the sensitivities, chained by
+    S_{k+1}[:n_x] = J_k[-1] S_k. The states' sensitivities are X_z[k, i] = J_k[i] S_k.
+
+    For a Lagrangian G(z, X(z)) with a = ∂G/∂X, the backward adjoint β_k = Σ_i J_k[i, :, :n_x]ᵀ ã_k[i],
+    ã_k = a_k plus β_{k+1} on the interval's last point, gives
+
+        ∇²G = Vᵀ ∇²_{(z,X)}G V + Σ_k S_kᵀ ∇²_ξ(ã_k · Ψ_k)(ξ_k) S_k,    V = (I; X_z),
+
+    where the first term is the curvature of the outputs (no rollout inside; only the
+    objective's when the constraints are affine in (z, X)) and the second that of the
+    dynamics: RK4 is linear in its slopes, so ∇²_ξ(ã_k · Ψ_k) is the sum over its stage
+    points of Wᵀ ∇²(μ · f) W, with μ the adjoint of the stage's slope and W = ∂(y, v_k)/∂ξ_k
+    the point's sensitivity (`_interval_jacobians`), all stage points at once. The
+    objective's gradient is one reverse pass through the outputs; the constraints' Jacobian
+    is forward mode through the outputs along V.
+    """
+
+    def __init__(self, problem: ShootingProblem, params, z0):
+        self.p, self.params = problem, params
+        # interval_inputs is linear: its Jacobian (N, n_v, n) is a constant.
+        self.vz = jax.jacfwd(lambda z: problem.interval_inputs(z, params))(z0)
+        # Whether the outputs themselves have curvature along X that the Hessian must take
+        # through the states' sensitivities (all but a split objective with affine constraints).
+        self.curved_outputs = problem.stage_objective is None or not problem.affine_constraints
+
+    def _out(self, z, states):
+        f, c, h = self.p.outputs(z, states, self.params)
+        return jnp.concatenate([f[None], c, h])
+
+    def _values(self, z, states):
+        f, c, h = self.p.problem_on(z, states, self.params)
+        return jnp.concatenate([f[None], c, h])
+
+    def _objective(self, z, states):
+        return self.p.outputs(z, states, self.params)[0]
+
+    def _constraints(self, z, states):
+        _, c, h = self.p.outputs(z, states, self.params)
+        return jnp.concatenate([c, h])
+
+    def values(self, z):
+        states = self.p.rollout(z, self.params)
+        return self._values(z, states), states
+
+    @staticmethod
+    def _state_sensitivities(jac_int, sens):
+        return jnp.einsum("kiab,kbn->nkia", jac_int, sens)  # (n, N, S+1, n_x)
+
+    def derivatives(self, z, states):
+        if states is None:
+            states = self.p.rollout(z, self.params)
+        n = z.shape[0]
+        v = self.p.interval_inputs(z, self.params)
+        nx = states.shape[-1]
+        ks = jnp.arange(states.shape[0])
+        jac_int, nodes = self._interval_jacobians(states, v)  # (N, S+1, n_x, n_x + n_v)
+
+        def chain(dx, inputs):
+            jk, vzk = inputs
+            sk = jnp.concatenate([dx, vzk], axis=0)
+            return jk[-1] @ sk, sk
+
+        _, sens = jax.lax.scan(chain, jnp.zeros((nx, n), z.dtype), (jac_int, self.vz))
+        xz = self._state_sensitivities(jac_int, sens)
+        if self.p.stage_objective is not None:
+            # The split objective's gradient: the knot part's, plus each interval's chained
+            # back through its inputs (no pass through the whole grid).
+            f = self._objective(z, states)
+            stage = lambda x, v, k: self.p.stage_objective(x, v, k, self.params)
+            gx, gv = jax.vmap(jax.grad(stage, argnums=(0, 1)))(states, v, ks)
+            g_xi = jnp.einsum("kiab,kia->kb", jac_int, gx) + jnp.pad(gv, ((0, 0), (nx, 0)))
+            grad = jax.grad(lambda z: self.p.knot_objective(z, self.params))(z) + jnp.einsum(
+                "kb,kbn->n", g_xi, sens
+            )
+        else:
+            f, f_vjp = jax.vjp(self._objective, z, states)
+            gz, gx = f_vjp(jnp.ones_like(f))
+            grad = gz + jnp.einsum("kia,nkia->n", gx, xz)
+        ch, lin = jax.linearize(self._constraints, z, states)
+        jac_ch = jax.vmap(lin)(jnp.eye(n, dtype=z.dtype), xz)  # (n, m_eq + m_out)
+        values = jnp.concatenate([f[None], ch])
+        jac = jnp.concatenate([grad[None], jac_ch.T])
+        path = ()
+        if self.p.path_constraints is not None:
+            # Row (k, i, p) of the path constraints is g[k, i, p] @ S_k, with
+            # g = ∂path/∂x J_k[i] + ∂path/∂v (constant factors of an affine constraint).
+            point = lambda x, vk, k, i: self.p.path_constraints(x, vk, k, i, self.params)
+            rows, (dx, dv) = _at_grid_points(
+                lambda *a: (point(*a), jax.jacfwd(point, argnums=(0, 1))(*a)), states, v
+            )  # (N, S+1, n_p); (N, S+1, n_p, n_x), (N, S+1, n_p, n_v)
+            values = jnp.concatenate([values, rows.reshape(-1)])
+            g = jnp.einsum("kipa,kiab->kipb", dx, jac_int) + jnp.pad(
+                dv, ((0, 0), (0, 0), (0, 0), (nx, 0))
+            )
+            path = (g, sens)
+        # Not carrying the states' sensitivities through the solver's loop when the Hessian does
+        # not need them saves n·N·(S+1)·n_x per problem.
+        cache = (states, v, jac_int, sens, xz if self.curved_outputs else None, nodes)
+        return values, jac, path, cache
+
+    def _field_at(self, v_k, y, t, s):
+        """The vector field at a stage point."""
+        return self.p.vector_field(t, y, v_k, s, self.params)
+
+    def _field_jacobian(self, v_k, y, t, s):
+        """∂f/∂(y, v_k) at a stage point, (n_x, n_x + n_v)."""
+        jy, jv = jax.jacfwd(self._field_at, argnums=(1, 0))(v_k, y, t, s)
+        return jnp.concatenate([jy, jv], axis=1)
+
+    def _interval_jacobians(self, states, v):
+        """J_k[i] = ∂X[k][i]/∂ξ_k (N, S+1, n_x, n_x + n_v), stage by stage.
+
+        Every RK4 stage point (t, y, s) of every step is recomputed from the grid states at
+        once, the field's Jacobian F = ∂f/∂(y, v_k) taken there at once, and the
+        sensitivities chained through the steps by the RK4 recurrence (small products). The
+        stage points, the field's Jacobians there and the points' sensitivities ∂y/∂ξ_k are
+        what the Hessian needs (`nodes`)."""
+        n_int, s1, nx = states.shape
+        nv = v.shape[1]
+        m = nx + nv
+        steps = s1 - 1
+        dt = self.p.interval_length(self.params)
+        h = dt / steps
+
+        def stage_points(x, v_k, k, i):
+            field = lambda t, y, s: self.p.vector_field(t, y, v_k, s, self.params)
+            return rk4_stages(field, x, k * dt, dt, steps, i, points=True)[1]
+
+        ks, iis = jnp.arange(n_int), jnp.arange(steps)
+        t, y, s = jax.vmap(jax.vmap(stage_points, (0, None, None, 0)), (0, 0, 0, None))(
+            states[:, :-1], v, ks, iis
+        )  # (N, S, 4), (N, S, 4, n_x), (N, S, 4)
+        jac_f = _at_nodes(self._field_jacobian, (v,), y, t, s)  # (N, S, 4, n_x, m)
+        inputs = jnp.broadcast_to(jnp.eye(nv, m, nx, dtype=states.dtype), (n_int, nv, m))
+
+        def chain(x_sens, jac_i):  # x_sens (N, n_x, m): ∂x_i/∂ξ; jac_i (N, 4, n_x, m)
+            def stage(j, y_sens):
+                return jnp.einsum("kab,kbc->kac", jac_i[:, j], jnp.concatenate([y_sens, inputs], 1))
+
+            y_sens, slopes = [x_sens], [stage(0, x_sens)]
+            for j in range(1, 4):
+                y_sens.append(x_sens + RK4_A[j] * h * slopes[-1])
+                slopes.append(stage(j, y_sens[-1]))
+            x_next = x_sens + h * sum(b * k for b, k in zip(RK4_B, slopes))
+            return x_next, (x_next, jnp.stack(y_sens, 1))
+
+        first = jnp.broadcast_to(jnp.eye(nx, m, dtype=states.dtype), (n_int, nx, m))
+        _, (x_sens, y_sens) = jax.lax.scan(chain, first, jac_f.swapaxes(0, 1))
+        jac_int = jnp.concatenate([first[:, None], x_sens.swapaxes(0, 1)], axis=1)
+        return jac_int, (t, y, s, jac_f, y_sens.swapaxes(0, 1))  # y_sens (N, S, 4, n_x, m)
+
+    def hessian(self, z, weights, cache):
+        states, v, jac_int, sens, xz, nodes = cache
+        nx = states.shape[-1]
+        ks = jnp.arange(states.shape[0])
+        n = z.shape[0]
+
+        # a = ∂G/∂X for the whole Lagrangian (the constraints' multipliers weight the curvature
+        # of the dynamics even where the constraints are affine in the states).
+        _, values_vjp = jax.vjp(self._values, z, states)
+        _, a = values_vjp(weights)
+        # The path rows are affine in (x, v): beyond a, they add no curvature of their own.
+        weights = weights[: jax.eval_shape(self._out, z, states).shape[0]]
+
+        split = self.p.stage_objective is not None
+        # Curvature of the outputs along V = (I; X_z): the objective's only, if the constraints
+        # are affine in (z, X); with a split objective, only what the knot part and the
+        # (non-affine) constraints have.
+        if split:
+            h_out = weights[0] * jax.hessian(lambda z: self.p.knot_objective(z, self.params))(z)
+            lagrangian = (
+                None
+                if self.p.affine_constraints
+                else (lambda z, x: weights[1:] @ self._constraints(z, x))
+            )
+        elif self.p.affine_constraints:
+            h_out, lagrangian = 0.0, lambda z, x: weights[0] * self._objective(z, x)
+        else:
+            h_out, lagrangian = 0.0, lambda z, x: weights @ self._out(z, x)
+        assert (lagrangian is not None) == self.curved_outputs
+        if lagrangian is not None:
+            _, hvp = jax.linearize(jax.grad(lagrangian, argnums=(0, 1)), z, states)
+            kz, kx = jax.vmap(hvp)(jnp.eye(n, dtype=z.dtype), xz)
+            h_out = h_out + kz + jnp.einsum("jkia,nkia->jn", kx, xz)
+
+        # Backward adjoint over the intervals, then each interval's weighted curvature.
+        def back(beta, inputs):
+            jk, ak = inputs
+            at = ak.at[-1].add(beta)
+            return jnp.einsum("iab,ia->b", jk[..., :nx], at), at
+
+        _, a_tilde = jax.lax.scan(back, jnp.zeros(nx, z.dtype), (jac_int, a), reverse=True)
+
+        # Within each interval, backward through its steps: the adjoint μ of every stage slope.
+        t, y, s, jac_f, y_sens = nodes
+        h = self.p.interval_length(self.params) / self.p.substeps
+
+        def back_steps(lam, inputs):  # lam = λ_{i+1}, the adjoint of the step's end state
+            jac_i, a_i = inputs
+            fy = jac_i[..., :nx]
+            mu = [None, None, None, h * RK4_B[3] * lam]
+            for j in (2, 1, 0):
+                mu[j] = h * RK4_B[j] * lam + RK4_A[j + 1] * h * jnp.einsum(
+                    "kab,ka->kb", fy[:, j + 1], mu[j + 1]
+                )
+            lam_i = a_i + lam + sum(jnp.einsum("kab,ka->kb", fy[:, j], mu[j]) for j in range(4))
+            return lam_i, jnp.stack(mu, 1)
+
+        _, mu = jax.lax.scan(
+            back_steps,
+            a_tilde[:, -1],
+            (jac_f.swapaxes(0, 1), a_tilde[:, :-1].swapaxes(0, 1)),
+            reverse=True,
+        )
+        mu = mu.swapaxes(0, 1)  # (N, S, 4, n_x)
+
+        # The curvature is that of μ·f at every stage point along the point's sensitivities
+        # (second-order adjoint: RK4 is linear in its slopes), in the interval's n_x + n_v
+        # directions, or along S_k's n where z has fewer entries (a few parameters acting on
+        # every interval).
+        nv = v.shape[1]
+        project = n < nx + nv
+        inputs = jnp.eye(nv, nx + nv, nx, dtype=z.dtype)  # ∂v_k/∂ξ_k
+
+        colouring = None
+        if self.p.field_curvature is not None:
+            seeds, rows, cols, mask = curvature_colouring(self.p.field_curvature, nx + nv)
+            # Colour by colour only where that is fewer products than the directions.
+            if seeds.shape[1] < (n if project else nx + nv):
+                colouring = jnp.asarray(seeds, z.dtype), rows, cols, jnp.asarray(mask, z.dtype)
+
+        def node_curvature(v_k, sens_k, y, t, s, mu, y_sens):
+            tangents = jnp.concatenate([y_sens, inputs])  # ∂(y, v_k)/∂ξ_k
+            if project:
+                tangents = tangents @ sens_k
+            grad = jax.grad(lambda w: mu @ self._field_at(w[nx:], w[:nx], t, s))
+            w = jnp.concatenate([y, v_k])
+            hvp = jax.vmap(lambda d: jax.jvp(grad, (w,), (d,))[1], in_axes=1, out_axes=1)
+            if colouring is None:
+                return tangents.T @ hvp(tangents)
+            seeds, rows, cols, mask = colouring
+            h_w = hvp(seeds)[rows, cols] * mask  # ∇²_w(μ·f), (n_x + n_v)²
+            return tangents.T @ h_w @ tangents
+
+        per_node = _at_nodes(node_curvature, (v, sens), y, t, s, mu, y_sens)
+        curvature = jnp.sum(per_node, axis=(1, 2))
+        if split:
+            stage = lambda x, v, k: self.p.stage_objective(x, v, k, self.params)
+            # ã carries the stage terms' first derivatives (they are part of a); their own
+            # curvature along the interval's state and input sensitivities adds to it.
+            tx, tv = jac_int, jnp.broadcast_to(inputs, (ks.shape[0], *inputs.shape))
+            if project:
+                tx = jnp.einsum("kiab,kbn->kian", tx, sens)
+                tv = jnp.einsum("kab,kbn->kan", tv, sens)
+
+            def stage_curvature(x, v_k, k, tx, tv):
+                grad = jax.grad(lambda x, v_k: stage(x, v_k, k), argnums=(0, 1))
+                hx, hv = jax.vmap(
+                    lambda dx, dv: jax.jvp(grad, (x, v_k), (dx, dv))[1],
+                    in_axes=(2, 1),
+                    out_axes=(2, 1),
+                )(tx, tv)
+                return jnp.einsum("iac,iad->cd", tx, hx) + tv.T @ hv
+
+            curvature = curvature + weights[0] * jax.vmap(stage_curvature)(states, v, ks, tx, tv)
+        if project:
+            h_dyn = jnp.sum(curvature, axis=0)
+        else:
+            h_dyn = jnp.einsum("kbn,kbc,kcm->nm", sens, curvature, sens)
+        return h_out + 0.5 * (h_dyn + h_dyn.T)
+
+
+def curvature_colouring(pairs, m):
+    """Seeds and recovery of a symmetric (m, m) matrix H with the nonzero `pairs` from H·D.
+
+    Columns that share a colour are summed into one seed column of D (m, c); entry H[i, j] is
+    then read off (H·D)[i, colour(j)] where no other column of j's colour has a nonzero in row
+    i, or else, by symmetry, off (H·D)[j, colour(i)]. A greedy colouring, most-connected
+    columns first, under exactly that condition (a symmetric "star"-like colouring, as in
+    Gebremedhin, Manne & Pothen, SIAM Review 2005).
+
+    **Returns:** `(seeds, rows, cols, mask)` as numpy arrays: H = (H·D)[rows, cols] · mask.
+    """
+    pattern = np.zeros((m, m), bool)
+    for i, j in pairs:
+        pattern[i, j] = pattern[j, i] = True
+    colour = np.full(m, -1)
+
+    def source(i, j):  # where H[i, j] is read, if anywhere
+        for row, col in ((i, j), (j, i)):
+            mates = (colour == colour[col]) & (np.arange(m) != col)
+            if not np.any(pattern[row] & mates):
+                return row, colour[col]
+        return None
+
+    def recoverable():
+        done = colour >= 0
+        return all(
+            source(i, j) is not None for i, j in zip(*np.nonzero(pattern)) if done[i] and done[j]
+        )
+
+    for j in sorted(range(m), key=lambda j: -pattern[j].sum()):
+        colour[j] = 0
+        while not recoverable():
+            colour[j] += 1
+    seeds = np.zeros((m, colour.max() + 1))
+    seeds[np.arange(m), colour] = 1.0
+    rows, cols = np.zeros((m, m), int), np.zeros((m, m), int)
+    for i, j in zip(*np.nonzero(pattern)):
+        rows[i, j], cols[i, j] = source(i, j)
+    return seeds, rows, cols, pattern.astype(float)
+
+
+def _at_nodes(fn, per_interval, *nodes):
+    """`fn(*per_interval_k, *node)` at every RK4 stage point (N, S, 4, ...) of the intervals;
+    `per_interval` is a tuple of arrays with a leading axis N."""
+    axes = (None,) * len(per_interval) + (0,) * len(nodes)
+    per_step = jax.vmap(jax.vmap(fn, in_axes=axes), in_axes=axes)
+    return jax.vmap(per_step)(*per_interval, *nodes)
