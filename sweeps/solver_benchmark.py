@@ -169,55 +169,94 @@ def compiled_batch_call(solver, batch, chunk_size):
 
 
 def jaxswing_pendulum(cases, repeats):
-    import jax
-
+    """jaxswing through the public `solve_pendulum` (what a user calls: blocks of `CHUNK_SIZE`
+    per device, the diagnostics, the per-problem dicts): the mixed set, then its general and
+    positive-work halves alone. Also the solver program's compile on its own."""
     from jaxswing.problems._pendulum_ocp import (
         CHUNK_SIZE,
         DiscreteConfig,
         batch_solver,
         pendulum_problem,
+        solve_pendulum,
         stack_problems,
     )
 
-    batch = stack_problems([pendulum_problem("rms", pw, k) for k, pw in cases])
-    compile_s, call = compiled_batch_call(batch_solver(DiscreteConfig()), batch, CHUNK_SIZE)
-    res = call()  # warm-up
-    solve_s = median_time(call, repeats)
-    res = jax.device_get(res)
-    u = np.asarray(res.z)[:, :N_KNOTS]
-    return {
+    problems = [pendulum_problem("rms", pw, k) for k, pw in cases]
+    t0 = time.perf_counter()
+    solve_pendulum(problems[:1])  # the process's first call: every compile it needs
+    first_call_s = time.perf_counter() - t0
+    one_s = median_time(lambda: solve_pendulum(problems[:1]), max(repeats, 5))
+    batch = stack_problems(problems)
+    compile_s, _ = compiled_batch_call(batch_solver(DiscreteConfig()), batch, CHUNK_SIZE)
+    out, results = {}, {}
+    pw = np.asarray([pw for _, pw in cases])
+    for part, keep in (("", np.ones(len(cases), bool)), ("_general", ~pw), ("_pw", pw)):
+        chosen = [p for p, k in zip(problems, keep) if k]
+        res = solve_pendulum(chosen)  # warm-up (a new number of blocks traces nothing new)
+        seconds = median_time(lambda c=chosen: solve_pendulum(c), repeats)
+        out["s_per_problem" + part] = seconds / len(chosen)
+        results[part] = res
+    mixed = results[""]
+    u = np.stack([r["torque_nm"] for r in mixed])
+    return out | {
         "compile_s": compile_s,
-        "s_per_problem": solve_s / len(cases),
+        "first_call_s": first_call_s,
+        "one_problem_s": one_s,
         "cost": np.mean(u**2, axis=1),
-        "converged": np.asarray(res.converged),
-        "iterations": np.asarray(res.iterations),
+        "converged": np.asarray([r["converged"] for r in mixed]),
+        "iterations": np.asarray([r["iterations"] for r in mixed]),
     }
 
 
-def casadi_pendulum(cases, repeats):
+# The CasADi peer's variants: (formulation, tolerances, start). The first is the fair peer
+# (jaxswing's rows, jaxswing's stopping test, jaxswing's start point); the others are reported
+# beside it, labelled.
+CASADI_VARIANTS = {
+    "fair": ("split", "jaxswing", "jaxswing"),
+    "split_strict_own_start": ("split", "strict", "own"),
+    "bilinear_strict_own_start": ("bilinear", "strict", "own"),
+}
+
+
+def casadi_pendulum(cases, repeats, formulation="split", tolerances="jaxswing", start="jaxswing"):
+    """IPOPT on each problem (median of `repeats`), from jaxswing's start point (its torques
+    and the knot states they produce) or from the reference's own (a cosine ramp)."""
     from casadi_reference import build_solver
 
+    from jaxswing.problems._pendulum_ocp import DiscreteConfig, initial_guess, pendulum_problem
+
     t0 = time.perf_counter()
-    solvers = {pw: build_solver(pw) for pw in (False, True)}
+    solvers = {
+        pw: build_solver(pw, formulation=formulation, tolerances=tolerances) for pw in (False, True)
+    }
     build_s = time.perf_counter() - t0
     for s in solvers.values():
         s.solve(1.0)  # warm-up
     costs, ok, iters, per = [], [], [], []
     for k, pw in cases:
+        x_init = None
+        if start == "jaxswing":
+            u0 = np.asarray(initial_guess(pendulum_problem("rms", pw, k), DiscreteConfig()))
+            x_init = solvers[pw].consistent_start(u0[:N_KNOTS], k)
         times = []
         for _ in range(repeats):
-            r = solvers[pw].solve(k)
+            r = solvers[pw].solve(k, x_init=x_init)
             times.append(r["solve_time_s"])
         per.append(statistics.median(times))
         costs.append(r["cost"])
         ok.append(r["success"])
         iters.append(r["iterations"])
+    per = np.asarray(per)
+    pw = np.asarray([pw for _, pw in cases])
     return {
         "build_s": build_s,
         "s_per_problem": float(np.mean(per)),
+        "s_per_problem_general": float(np.mean(per[~pw])),
+        "s_per_problem_pw": float(np.mean(per[pw])),
         "cost": np.asarray(costs),
         "converged": np.asarray(ok),
         "iterations": np.asarray(iters),
+        "variant": {"formulation": formulation, "tolerances": tolerances, "start": start},
     }
 
 
@@ -779,7 +818,7 @@ def scipy_muscle(cases, substeps, max_problems):
 # Report
 
 
-def summarise(name, batch, jx, cas, sp):
+def summarise(name, batch, jx, cas, sp, variants=None):
     both = jx["converged"] & cas["converged"]
     diff = rel_diffs(jx["cost"], cas["cost"])
     row = {
@@ -796,7 +835,44 @@ def summarise(name, batch, jx, cas, sp):
         "casadi_converged": int(np.sum(cas["converged"])),
         "jaxswing_max_iterations": int(np.max(jx["iterations"])),
         "casadi_iterations_mean": float(np.mean(cas["iterations"])),
+        "jaxswing_devices": _devices(),
+        "casadi_cores": 1,
     }
+    row["ratio_per_core_vs_casadi"] = row["ratio_vs_casadi"] / row["jaxswing_devices"]
+    for part in ("general", "pw"):
+        if f"s_per_problem_{part}" in jx and f"s_per_problem_{part}" in cas:
+            row[f"jaxswing_s_per_problem_{part}"] = jx[f"s_per_problem_{part}"]
+            row[f"casadi_s_per_problem_{part}"] = cas[f"s_per_problem_{part}"]
+            row[f"ratio_vs_casadi_{part}"] = (
+                cas[f"s_per_problem_{part}"] / jx[f"s_per_problem_{part}"]
+            )
+    for key in ("first_call_s", "one_problem_s"):
+        if key in jx:
+            row[f"jaxswing_{key}"] = jx[key]
+    if "variant" in cas:
+        row["casadi_variant"] = cas["variant"]
+    if variants:
+        row["casadi_other_variants"] = {}
+        for label, other in variants.items():
+            ok = jx["converged"] & other["converged"]
+            entry = {
+                "variant": other["variant"],
+                "casadi_s_per_problem": other["s_per_problem"],
+                "casadi_s_per_problem_general": other["s_per_problem_general"],
+                "casadi_s_per_problem_pw": other["s_per_problem_pw"],
+                "ratio_vs_casadi": other["s_per_problem"] / jx["s_per_problem"],
+                "casadi_converged": int(np.sum(other["converged"])),
+                "casadi_iterations_mean": float(np.mean(other["iterations"])),
+                "max_rel_cost_diff": float(np.max(rel_diffs(jx["cost"], other["cost"])[ok]))
+                if np.any(ok)
+                else None,
+            }
+            for part in ("general", "pw"):
+                if f"s_per_problem_{part}" in jx:
+                    entry[f"ratio_vs_casadi_{part}"] = (
+                        other[f"s_per_problem_{part}"] / jx[f"s_per_problem_{part}"]
+                    )
+            row["casadi_other_variants"][label] = entry
     if sp is not None:
         idx = sp["indices"]
         ok = np.asarray(sp["converged"]) & cas["converged"][idx]
@@ -828,6 +904,28 @@ def fmt_row(name, r):
         f"  → jaxswing {ratio(r['ratio_vs_casadi'])} faster"
     )
     lines = [f"{name}, batch {r['batch']}:", jx, cas]
+    if "ratio_vs_casadi_general" in r:
+        lines.append(
+            f"  general {ms(r['jaxswing_s_per_problem_general'])} vs "
+            f"{ms(r['casadi_s_per_problem_general'])} → {ratio(r['ratio_vs_casadi_general'])}; "
+            f"positive work {ms(r['jaxswing_s_per_problem_pw'])} vs "
+            f"{ms(r['casadi_s_per_problem_pw'])} → {ratio(r['ratio_vs_casadi_pw'])}; "
+            f"jaxswing on {r['jaxswing_devices']} device(s), IPOPT on 1 core "
+            f"(per core {ratio(r['ratio_per_core_vs_casadi'])})"
+        )
+    if "jaxswing_first_call_s" in r:
+        lines.append(
+            f"  first solve_pendulum call in the process {r['jaxswing_first_call_s']:.2f} s; "
+            f"then one problem {ms(r['jaxswing_one_problem_s'])}"
+        )
+    for label, v in (r.get("casadi_other_variants") or {}).items():
+        d = v["max_rel_cost_diff"]
+        lines.append(
+            f"  other peer {label} {v['variant']}: {ms(v['casadi_s_per_problem'])}/problem "
+            f"(general {ms(v['casadi_s_per_problem_general'])}, PW "
+            f"{ms(v['casadi_s_per_problem_pw'])}; {v['casadi_iterations_mean']:.1f} it. mean) "
+            f"→ {ratio(v['ratio_vs_casadi'])}; cost diff {'—' if d is None else f'{d:.1e}'}"
+        )
     if r["scipy_s_per_problem"] is not None:
         lines.append(
             f"  scipy SLSQP {ms(r['scipy_s_per_problem'])}/problem ({r['scipy_converged']}/{r['scipy_problems']} "
@@ -841,6 +939,12 @@ def fmt_row(name, r):
         f"  max relative cost difference jaxswing vs IPOPT: {'—' if d is None else f'{d:.1e}'}"
     )
     return "\n".join(lines)
+
+
+def _devices():
+    import jax
+
+    return jax.device_count()
 
 
 def machine_info():
@@ -885,13 +989,19 @@ def main(argv=None):
         cases = pendulum_cases(batch)
         log(f"pendulum batch {batch}: jaxswing ...", quiet)
         jx = jaxswing_pendulum(cases, args.repeats)
-        log("  CasADi/IPOPT ...", quiet)
-        cas = casadi_pendulum(cases, args.repeats)
+        log("  CasADi/IPOPT, the fair peer ...", quiet)
+        cas = casadi_pendulum(cases, args.repeats, *CASADI_VARIANTS["fair"])
+        variants = {}
+        if not args.quick:
+            for label, variant in CASADI_VARIANTS.items():
+                if label != "fair":
+                    log(f"  CasADi/IPOPT, {label} ...", quiet)
+                    variants[label] = casadi_pendulum(cases, args.repeats, *variant)
         sp = None
         if args.scipy_max > 0:
             log(f"  scipy SLSQP on {min(args.scipy_max, batch)} of the problems ...", quiet)
             sp = scipy_pendulum(cases, args.scipy_max)
-        row = summarise("pendulum", batch, jx, cas, sp)
+        row = summarise("pendulum", batch, jx, cas, sp, variants)
         result["pendulum_batches"].append(row)
         log(fmt_row("pendulum min-RMS (general + PW)", row), quiet)
     result["pendulum"] = max(result["pendulum_batches"], key=lambda r: r["batch"])

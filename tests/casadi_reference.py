@@ -2,8 +2,16 @@
 
 Multiple shooting on the same grid as jaxswing: zero-order-hold torques on `n_knots` equal
 intervals, classic RK4 with `substeps` equal steps per interval. The NLP is built once per
-(positive_work, linearised, substeps, n_knots) and cached; swing time and leg parameters are NLP
-parameters, so re-solving for a new frequency or leg only re-runs IPOPT.
+(positive_work, linearised, substeps, n_knots, formulation, tolerances) and cached; swing time
+and leg parameters are NLP parameters, so re-solving for a new frequency or leg only re-runs
+IPOPT.
+
+Positive work has two formulations with the same optimum: `"split"`, jaxswing's own rows
+(u_k ≥ 0 as bounds, ω ≥ 0 at the end of every RK4 step but the last, where ω(T) = 0 is
+imposed: together τ·ω ≥ 0 on the whole grid), and `"bilinear"`, u_k·ω_j ≥ 0 at the same
+points (a harder, nonconvex set of rows for IPOPT). Tolerances: `"strict"` (tol 1e-12), or
+`"jaxswing"`, the solver's own stopping test (`nlp.SolverOptions`: scaled dual 1e-7,
+violation 1e-10, complementarity 1e-9), IPOPT's scaled and unscaled tests both set to it.
 """
 
 from __future__ import annotations
@@ -23,6 +31,16 @@ _IPOPT = {
     "max_iter": 500,
     "bound_relax_factor": 0.0,  # keep u·ω ≥ 0 exactly feasible (also fewer iterations)
 }
+
+# jaxswing's defaults (`SolverOptions`): IPOPT's `tol` is its scaled overall error, with the
+# same dual scaling s_d as jaxswing's; the unscaled tests are set to the same values.
+_IPOPT_AS_JAXSWING = _IPOPT | {
+    "tol": 1e-7,
+    "dual_inf_tol": 1e-7,
+    "constr_viol_tol": 1e-10,
+    "compl_inf_tol": 1e-9,
+}
+TOLERANCES = {"strict": _IPOPT, "jaxswing": _IPOPT_AS_JAXSWING}
 
 
 def _dynamics(linearised: bool) -> ca.Function:
@@ -53,8 +71,19 @@ def _interval(linearised: bool, n_knots: int, substeps: int) -> ca.Function:
 class MinRmsSolver:
     """Cached multiple-shooting NLP; call `solve` (or time `nlpsol` directly) per problem."""
 
-    def __init__(self, positive_work: bool, linearised: bool, substeps: int, n_knots: int):
+    def __init__(
+        self,
+        positive_work: bool,
+        linearised: bool,
+        substeps: int,
+        n_knots: int,
+        formulation: str = "bilinear",
+        tolerances: str = "strict",
+    ):
+        if formulation not in ("bilinear", "split"):
+            raise ValueError(f"unknown formulation {formulation!r}")
         self.positive_work, self.n_knots, self.substeps = positive_work, n_knots, substeps
+        self.formulation = formulation
         n, s = n_knots, substeps
         self.interval = _interval(linearised, n, s)
         U = ca.MX.sym("U", 1, n)
@@ -65,15 +94,21 @@ class MinRmsSolver:
         g = [ca.vec(ends - X[:, 1:])]  # continuity
         lbg, ubg = [np.zeros(2 * n)], [np.zeros(2 * n)]
         if positive_work:
-            # u_k · ω_j ≥ 0 at the end of every substep, bar the last one (ω(T) = 0 is imposed).
-            power = (ca.kron(U, ca.DM.ones(1, s)) * xs[1, :])[:, :-1]
-            g.append(power.T)
+            # At the end of every substep, bar the last one (ω(T) = 0 is imposed): u_k·ω_j ≥ 0,
+            # or ω_j ≥ 0 with u_k ≥ 0 as bounds (`solve`).
+            omega = xs[1, :-1]
+            rows = (
+                omega
+                if formulation == "split"
+                else (ca.kron(U, ca.DM.ones(1, s)) * xs[1, :])[:, :-1]
+            )
+            g.append(rows.T)
             lbg.append(np.zeros(n * s - 1))
             ubg.append(np.full(n * s - 1, np.inf))
         self.lbg, self.ubg = np.concatenate(lbg), np.concatenate(ubg)
         w = ca.veccat(U, X)
         nlp = {"x": w, "p": p, "f": ca.sumsqr(U) / n, "g": ca.vertcat(*g)}
-        opts = {"expand": True, "print_time": False, "ipopt": _IPOPT}
+        opts = {"expand": True, "print_time": False, "ipopt": dict(TOLERANCES[tolerances])}
         self.nlpsol = ca.nlpsol("min_rms", "ipopt", nlp, opts)
         self._split = ca.Function("split", [w], [U, X])
         # Single-shooting replay of the torques, to check the optimum independently.
@@ -93,6 +128,19 @@ class MinRmsSolver:
         omega = (thetaT - theta0) * np.pi / (2 * T) * np.sin(np.pi * t)
         u = np.full(n, 0.5 if self.positive_work else 0.0)
         return np.concatenate([u, np.column_stack([theta, omega]).ravel()])
+
+    def consistent_start(
+        self, u, freq_factor, *, g=9.8, length_m=0.365, mass_kg=12.88, theta0_deg=-20.0
+    ):
+        """A start point from knot torques `u` and the knot states they produce (a
+        multiple-shooting start on which every continuity row holds), e.g. jaxswing's own."""
+        s = self.substeps
+        T = math.pi / (freq_factor * math.sqrt(g / length_m))
+        p = np.array([T, g, length_m, mass_kg])
+        x0 = np.array([math.radians(theta0_deg), 0.0])
+        fine = np.asarray(self.replay(x0, np.asarray(u)[None, :], p))  # 2 × (n·s)
+        knots = np.column_stack([x0, fine[:, s - 1 :: s]])  # 2 × (n + 1)
+        return np.concatenate([np.asarray(u, float), knots.T.ravel()])
 
     def solve(
         self,
@@ -115,6 +163,8 @@ class MinRmsSolver:
         ubx = np.full(3 * n + 2, np.inf)
         lbx[n : n + 2] = ubx[n : n + 2] = x0  # X[:, 0]
         lbx[-2:] = ubx[-2:] = xT  # X[:, n]
+        if self.positive_work and self.formulation == "split":
+            lbx[:n] = 0.0
         if x_init is None:
             x_init = self.initial_guess(x0[0], xT[0], T)
         t0 = time.perf_counter()
@@ -144,10 +194,18 @@ class MinRmsSolver:
 
 @functools.cache
 def build_solver(
-    positive_work: bool = False, *, n_knots: int = 20, substeps: int = 20, linearised: bool = False
+    positive_work: bool = False,
+    *,
+    n_knots: int = 20,
+    substeps: int = 20,
+    linearised: bool = False,
+    formulation: str = "bilinear",
+    tolerances: str = "strict",
 ) -> MinRmsSolver:
     """The cached solver for one configuration (build once, re-solve with new parameters)."""
-    return MinRmsSolver(bool(positive_work), bool(linearised), int(substeps), int(n_knots))
+    return MinRmsSolver(
+        bool(positive_work), bool(linearised), int(substeps), int(n_knots), formulation, tolerances
+    )
 
 
 def solve_min_rms(
