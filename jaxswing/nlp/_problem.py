@@ -9,7 +9,7 @@ from collections.abc import Callable
 import jax
 import jax.numpy as jnp
 
-from ..models import rk4_steps
+from ..models import RK4_A, rk4_steps
 
 
 @dataclasses.dataclass(frozen=True)
@@ -112,6 +112,12 @@ class ShootingProblem:
     `jax.hessian` of the field). The Hessian then takes the curvature of μ·f at every stage
     point from one Hessian-vector product per colour of the pattern (`curvature_colouring`)
     instead of one per direction of w; for a muscle leg, 3 instead of 8.
+
+    Optionally, `unroll` writes an interval's S RK4 steps (4 stages each) as straight-line
+    code instead of two nested loops: the same arithmetic, in one kernel instead of 4·S loop
+    passes of a few tiny kernels each, which on a CPU is most of a line-search trial's time
+    for a small field (the pendulum). The program then holds 4·S copies of the field: only
+    for fields that cost little to compile (not the muscle leg).
     """
 
     vector_field: Callable
@@ -125,11 +131,14 @@ class ShootingProblem:
     stage_objective: Callable | None = None
     path_constraints: Callable | None = None
     field_curvature: tuple[tuple[int, int], ...] | None = None
+    unroll: bool = False
 
     def interval(self, x, v_k, k, params):
         """The states (S+1, n_x) of interval k from x under inputs v_k."""
         dt = self.interval_length(params)
         field = lambda t, y, s: self.vector_field(t, y, v_k, s, params)
+        if self.unroll:
+            return _rk4_straight(field, x, k * dt, dt, self.substeps)
         return rk4_steps(field, x, k * dt, dt, self.substeps)
 
     def rollout(self, z, params):
@@ -162,3 +171,20 @@ def _at_grid_points(fn, states, v):
     n, s1 = states.shape[:2]
     per_interval = jax.vmap(fn, in_axes=(0, None, None, 0))
     return jax.vmap(per_interval, in_axes=(0, 0, 0, None))(states, v, jnp.arange(n), jnp.arange(s1))
+
+
+def _rk4_straight(field, x, t0, dt, substeps):
+    """`models.rk4_steps` with its step and stage loops unrolled: the same operations in the
+    same order (stage j at t + a_j·h, x + a_j·h·k_{j−1}, s + a_j/S), so the same states."""
+    h = dt / substeps
+    ds = 1.0 / substeps
+    states = [x]
+    for i in range(substeps):
+        t, s = t0 + i * h, i / substeps
+        k_prev, ks = jnp.zeros_like(x), []
+        for a in RK4_A:
+            k_prev = field(t + a * h, x + a * h * k_prev, s + a * ds)
+            ks.append(k_prev)
+        x = x + (dt / substeps) / 6 * (ks[0] + 2 * ks[1] + 2 * ks[2] + ks[3])
+        states.append(x)
+    return jnp.stack(states)
