@@ -22,7 +22,13 @@ Solvers:
 - (b) **CasADi + IPOPT**, written the way an expert would: multiple shooting, the integrator
   interval one `casadi.Function` (SX, expanded) mapped over the knots, `expand=True`, the NLP
   built once and re-solved with new parameters. Pendulum: `tests/casadi_reference.py`
-  (imported, not copied). Muscle: the same construction, with the vector field and τ_b
+  (imported, not copied). The headline peer is the *fair* one (`CASADI_VARIANTS["fair"]`):
+  jaxswing's formulation (u ≥ 0 as bounds and ω ≥ 0 at the end of every RK4 step but the
+  last, not the bilinear u·ω ≥ 0), jaxswing's stopping test as IPOPT's tolerances, and
+  jaxswing's start point (its torques, with the knot states they produce). The other
+  variants (jaxswing's rows at tol 1e-12 from the reference's own start; the bilinear rows,
+  a different formulation of positive work) are reported beside it, labelled, not in the
+  headline ratio. Muscle: the same construction, with the vector field and τ_b
   translated from jaxswing's own JAX code into CasADi SX expressions by walking their
   jaxprs (`jaxpr_to_casadi`: the identical model, no hand transcription); time of the
   `nlpsol` call per problem, the build (translation, NLP, code) reported separately.
@@ -36,6 +42,11 @@ Solvers:
   problem are the mean over those. Muscle: jaxswing's own eq. 3 function and its JAX
   gradients (jitted) as SLSQP's objective and constraints (the numpy muscle model would
   be a second transcription; with JAX gradients scipy gets every advantage but batching).
+
+jaxswing's pendulum times are those of the public `solve_pendulum` (mixed, general only,
+positive work only), with the process's first call (every compile it needs) and a one-problem
+re-solve after it. jaxswing uses one JAX device per core (2 here); IPOPT and scipy one core:
+`ratio_per_core_vs_casadi` divides by jaxswing's devices.
 
 Reported per problem set: seconds per problem for each solver after warm-up (median of
 `--repeats` for jaxswing and CasADi), jaxswing's compile time, the largest relative
@@ -635,7 +646,7 @@ class CasadiEq3:
         import casadi as ca
         import jax
         import jax.numpy as jnp
-        from casadi_reference import _IPOPT
+        from casadi_reference import TOLERANCES
 
         from jaxswing.models._leg import bio_torque, initial_state
         from jaxswing.problems._eq3 import SWING_MARGIN_DEG, assisted_vector_field
@@ -692,7 +703,8 @@ class CasadiEq3:
         self.lbg = np.concatenate([np.zeros(7 * n), [0.0]])
         self.ubg = np.concatenate([np.zeros(7 * n), [np.inf]])
         nlp = {"x": ca.veccat(U, X), "p": P, "f": objective, "g": g}
-        opts = {"expand": True, "print_time": False, "ipopt": dict(_IPOPT)}
+        # jaxswing's stopping test (default `SolverOptions`, as `assist.batch_solver`).
+        opts = {"expand": True, "print_time": False, "ipopt": dict(TOLERANCES["jaxswing"])}
         self.nlpsol = ca.nlpsol("eq3", "ipopt", nlp, opts)
         self.n = n
 
