@@ -22,7 +22,13 @@ Solvers:
 - (b) **CasADi + IPOPT**, written the way an expert would: multiple shooting, the integrator
   interval one `casadi.Function` (SX, expanded) mapped over the knots, `expand=True`, the NLP
   built once and re-solved with new parameters. Pendulum: `tests/casadi_reference.py`
-  (imported, not copied). Muscle: the same construction, with the vector field and τ_b
+  (imported, not copied). The headline peer is the *fair* one (`CASADI_VARIANTS["fair"]`):
+  jaxswing's formulation (u ≥ 0 as bounds and ω ≥ 0 at the end of every RK4 step but the
+  last, not the bilinear u·ω ≥ 0), jaxswing's stopping test as IPOPT's tolerances, and
+  jaxswing's start point (its torques, with the knot states they produce). The other
+  variants (jaxswing's rows at tol 1e-12 from the reference's own start; the bilinear rows,
+  a different formulation of positive work) are reported beside it, labelled, not in the
+  headline ratio. Muscle: the same construction, with the vector field and τ_b
   translated from jaxswing's own JAX code into CasADi SX expressions by walking their
   jaxprs (`jaxpr_to_casadi`: the identical model, no hand transcription); time of the
   `nlpsol` call per problem, the build (translation, NLP, code) reported separately.
@@ -36,6 +42,11 @@ Solvers:
   problem are the mean over those. Muscle: jaxswing's own eq. 3 function and its JAX
   gradients (jitted) as SLSQP's objective and constraints (the numpy muscle model would
   be a second transcription; with JAX gradients scipy gets every advantage but batching).
+
+jaxswing's pendulum times are those of the public `solve_pendulum` (mixed, general only,
+positive work only), with the process's first call (every compile it needs) and a one-problem
+re-solve after it. jaxswing uses one JAX device per core (2 here); IPOPT and scipy one core:
+`ratio_per_core_vs_casadi` divides by jaxswing's devices.
 
 Reported per problem set: seconds per problem for each solver after warm-up (median of
 `--repeats` for jaxswing and CasADi), jaxswing's compile time, the largest relative
@@ -172,54 +183,93 @@ def compiled_batch_call(program, batch):
 
 
 def jaxswing_pendulum(cases, repeats):
-    import jax
-
+    """jaxswing through the public `solve_pendulum` (what a user calls: the solver's blocks
+    per device, the diagnostics, the per-problem dicts): the mixed set, then its general and
+    positive-work halves alone. Also the solver program's compile on its own."""
     from jaxswing.problems._pendulum_ocp import (
         DiscreteConfig,
         batch_solver,
         pendulum_problem,
+        solve_pendulum,
         stack_problems,
     )
 
-    batch = stack_problems([pendulum_problem("rms", pw, k) for k, pw in cases])
-    compile_s, call = compiled_batch_call(batch_solver(DiscreteConfig()), batch)
-    res = call()  # warm-up
-    solve_s = median_time(call, repeats)
-    res = jax.device_get(res)
-    u = np.asarray(res.z)[:, :N_KNOTS]
-    return {
+    problems = [pendulum_problem("rms", pw, k) for k, pw in cases]
+    t0 = time.perf_counter()
+    solve_pendulum(problems[:1])  # the process's first call: every compile it needs
+    first_call_s = time.perf_counter() - t0
+    one_s = median_time(lambda: solve_pendulum(problems[:1]), max(repeats, 5))
+    batch = stack_problems(problems)
+    compile_s, _ = compiled_batch_call(batch_solver(DiscreteConfig()), batch)
+    out, results = {}, {}
+    pw = np.asarray([pw for _, pw in cases])
+    for part, keep in (("", np.ones(len(cases), bool)), ("_general", ~pw), ("_pw", pw)):
+        chosen = [p for p, k in zip(problems, keep) if k]
+        res = solve_pendulum(chosen)  # warm-up (a new number of blocks traces nothing new)
+        seconds = median_time(lambda c=chosen: solve_pendulum(c), repeats)
+        out["s_per_problem" + part] = seconds / len(chosen)
+        results[part] = res
+    mixed = results[""]
+    u = np.stack([r["torque_nm"] for r in mixed])
+    return out | {
         "compile_s": compile_s,
-        "s_per_problem": solve_s / len(cases),
+        "first_call_s": first_call_s,
+        "one_problem_s": one_s,
         "cost": np.mean(u**2, axis=1),
-        "converged": np.asarray(res.converged),
-        "iterations": np.asarray(res.iterations),
+        "converged": np.asarray([r["converged"] for r in mixed]),
+        "iterations": np.asarray([r["iterations"] for r in mixed]),
     }
 
 
-def casadi_pendulum(cases, repeats):
+# The CasADi peer's variants: (formulation, tolerances, start). The first is the fair peer
+# (jaxswing's rows, jaxswing's stopping test, jaxswing's start point); the others are reported
+# beside it, labelled.
+CASADI_VARIANTS = {
+    "fair": ("split", "jaxswing", "jaxswing"),
+    "split_strict_own_start": ("split", "strict", "own"),
+    "bilinear_strict_own_start": ("bilinear", "strict", "own"),
+}
+
+
+def casadi_pendulum(cases, repeats, formulation="split", tolerances="jaxswing", start="jaxswing"):
+    """IPOPT on each problem (median of `repeats`), from jaxswing's start point (its torques
+    and the knot states they produce) or from the reference's own (a cosine ramp)."""
     from casadi_reference import build_solver
 
+    from jaxswing.problems._pendulum_ocp import DiscreteConfig, initial_guess, pendulum_problem
+
     t0 = time.perf_counter()
-    solvers = {pw: build_solver(pw) for pw in (False, True)}
+    solvers = {
+        pw: build_solver(pw, formulation=formulation, tolerances=tolerances) for pw in (False, True)
+    }
     build_s = time.perf_counter() - t0
     for s in solvers.values():
         s.solve(1.0)  # warm-up
     costs, ok, iters, per = [], [], [], []
     for k, pw in cases:
+        x_init = None
+        if start == "jaxswing":
+            u0 = np.asarray(initial_guess(pendulum_problem("rms", pw, k), DiscreteConfig()))
+            x_init = solvers[pw].consistent_start(u0[:N_KNOTS], k)
         times = []
         for _ in range(repeats):
-            r = solvers[pw].solve(k)
+            r = solvers[pw].solve(k, x_init=x_init)
             times.append(r["solve_time_s"])
         per.append(statistics.median(times))
         costs.append(r["cost"])
         ok.append(r["success"])
         iters.append(r["iterations"])
+    per = np.asarray(per)
+    pw = np.asarray([pw for _, pw in cases])
     return {
         "build_s": build_s,
         "s_per_problem": float(np.mean(per)),
+        "s_per_problem_general": float(np.mean(per[~pw])),
+        "s_per_problem_pw": float(np.mean(per[pw])),
         "cost": np.asarray(costs),
         "converged": np.asarray(ok),
         "iterations": np.asarray(iters),
+        "variant": {"formulation": formulation, "tolerances": tolerances, "start": start},
     }
 
 
@@ -596,7 +646,7 @@ class CasadiEq3:
         import casadi as ca
         import jax
         import jax.numpy as jnp
-        from casadi_reference import _IPOPT
+        from casadi_reference import TOLERANCES
 
         from jaxswing.models._leg import bio_torque, initial_state
         from jaxswing.problems._eq3 import SWING_MARGIN_DEG, assisted_vector_field
@@ -653,7 +703,8 @@ class CasadiEq3:
         self.lbg = np.concatenate([np.zeros(7 * n), [0.0]])
         self.ubg = np.concatenate([np.zeros(7 * n), [np.inf]])
         nlp = {"x": ca.veccat(U, X), "p": P, "f": objective, "g": g}
-        opts = {"expand": True, "print_time": False, "ipopt": dict(_IPOPT)}
+        # jaxswing's stopping test (default `SolverOptions`, as `assist.batch_solver`).
+        opts = {"expand": True, "print_time": False, "ipopt": dict(TOLERANCES["jaxswing"])}
         self.nlpsol = ca.nlpsol("eq3", "ipopt", nlp, opts)
         self.n = n
 
@@ -779,7 +830,7 @@ def scipy_muscle(cases, substeps, max_problems):
 # Report
 
 
-def summarise(name, batch, jx, cas, sp):
+def summarise(name, batch, jx, cas, sp, variants=None):
     both = jx["converged"] & cas["converged"]
     diff = rel_diffs(jx["cost"], cas["cost"])
     row = {
@@ -796,7 +847,44 @@ def summarise(name, batch, jx, cas, sp):
         "casadi_converged": int(np.sum(cas["converged"])),
         "jaxswing_max_iterations": int(np.max(jx["iterations"])),
         "casadi_iterations_mean": float(np.mean(cas["iterations"])),
+        "jaxswing_devices": _devices(),
+        "casadi_cores": 1,
     }
+    row["ratio_per_core_vs_casadi"] = row["ratio_vs_casadi"] / row["jaxswing_devices"]
+    for part in ("general", "pw"):
+        if f"s_per_problem_{part}" in jx and f"s_per_problem_{part}" in cas:
+            row[f"jaxswing_s_per_problem_{part}"] = jx[f"s_per_problem_{part}"]
+            row[f"casadi_s_per_problem_{part}"] = cas[f"s_per_problem_{part}"]
+            row[f"ratio_vs_casadi_{part}"] = (
+                cas[f"s_per_problem_{part}"] / jx[f"s_per_problem_{part}"]
+            )
+    for key in ("first_call_s", "one_problem_s"):
+        if key in jx:
+            row[f"jaxswing_{key}"] = jx[key]
+    if "variant" in cas:
+        row["casadi_variant"] = cas["variant"]
+    if variants:
+        row["casadi_other_variants"] = {}
+        for label, other in variants.items():
+            ok = jx["converged"] & other["converged"]
+            entry = {
+                "variant": other["variant"],
+                "casadi_s_per_problem": other["s_per_problem"],
+                "casadi_s_per_problem_general": other["s_per_problem_general"],
+                "casadi_s_per_problem_pw": other["s_per_problem_pw"],
+                "ratio_vs_casadi": other["s_per_problem"] / jx["s_per_problem"],
+                "casadi_converged": int(np.sum(other["converged"])),
+                "casadi_iterations_mean": float(np.mean(other["iterations"])),
+                "max_rel_cost_diff": float(np.max(rel_diffs(jx["cost"], other["cost"])[ok]))
+                if np.any(ok)
+                else None,
+            }
+            for part in ("general", "pw"):
+                if f"s_per_problem_{part}" in jx:
+                    entry[f"ratio_vs_casadi_{part}"] = (
+                        other[f"s_per_problem_{part}"] / jx[f"s_per_problem_{part}"]
+                    )
+            row["casadi_other_variants"][label] = entry
     if sp is not None:
         idx = sp["indices"]
         ok = np.asarray(sp["converged"]) & cas["converged"][idx]
@@ -828,6 +916,28 @@ def fmt_row(name, r):
         f"  → jaxswing {ratio(r['ratio_vs_casadi'])} faster"
     )
     lines = [f"{name}, batch {r['batch']}:", jx, cas]
+    if "ratio_vs_casadi_general" in r:
+        lines.append(
+            f"  general {ms(r['jaxswing_s_per_problem_general'])} vs "
+            f"{ms(r['casadi_s_per_problem_general'])} → {ratio(r['ratio_vs_casadi_general'])}; "
+            f"positive work {ms(r['jaxswing_s_per_problem_pw'])} vs "
+            f"{ms(r['casadi_s_per_problem_pw'])} → {ratio(r['ratio_vs_casadi_pw'])}; "
+            f"jaxswing on {r['jaxswing_devices']} device(s), IPOPT on 1 core "
+            f"(per core {ratio(r['ratio_per_core_vs_casadi'])})"
+        )
+    if "jaxswing_first_call_s" in r:
+        lines.append(
+            f"  first solve_pendulum call in the process {r['jaxswing_first_call_s']:.2f} s; "
+            f"then one problem {ms(r['jaxswing_one_problem_s'])}"
+        )
+    for label, v in (r.get("casadi_other_variants") or {}).items():
+        d = v["max_rel_cost_diff"]
+        lines.append(
+            f"  other peer {label} {v['variant']}: {ms(v['casadi_s_per_problem'])}/problem "
+            f"(general {ms(v['casadi_s_per_problem_general'])}, PW "
+            f"{ms(v['casadi_s_per_problem_pw'])}; {v['casadi_iterations_mean']:.1f} it. mean) "
+            f"→ {ratio(v['ratio_vs_casadi'])}; cost diff {'—' if d is None else f'{d:.1e}'}"
+        )
     if r["scipy_s_per_problem"] is not None:
         lines.append(
             f"  scipy SLSQP {ms(r['scipy_s_per_problem'])}/problem ({r['scipy_converged']}/{r['scipy_problems']} "
@@ -841,6 +951,12 @@ def fmt_row(name, r):
         f"  max relative cost difference jaxswing vs IPOPT: {'—' if d is None else f'{d:.1e}'}"
     )
     return "\n".join(lines)
+
+
+def _devices():
+    import jax
+
+    return jax.device_count()
 
 
 def machine_info():
@@ -885,13 +1001,19 @@ def main(argv=None):
         cases = pendulum_cases(batch)
         log(f"pendulum batch {batch}: jaxswing ...", quiet)
         jx = jaxswing_pendulum(cases, args.repeats)
-        log("  CasADi/IPOPT ...", quiet)
-        cas = casadi_pendulum(cases, args.repeats)
+        log("  CasADi/IPOPT, the fair peer ...", quiet)
+        cas = casadi_pendulum(cases, args.repeats, *CASADI_VARIANTS["fair"])
+        variants = {}
+        if not args.quick:
+            for label, variant in CASADI_VARIANTS.items():
+                if label != "fair":
+                    log(f"  CasADi/IPOPT, {label} ...", quiet)
+                    variants[label] = casadi_pendulum(cases, args.repeats, *variant)
         sp = None
         if args.scipy_max > 0:
             log(f"  scipy SLSQP on {min(args.scipy_max, batch)} of the problems ...", quiet)
             sp = scipy_pendulum(cases, args.scipy_max)
-        row = summarise("pendulum", batch, jx, cas, sp)
+        row = summarise("pendulum", batch, jx, cas, sp, variants)
         result["pendulum_batches"].append(row)
         log(fmt_row("pendulum min-RMS (general + PW)", row), quiet)
     result["pendulum"] = max(result["pendulum_batches"], key=lambda r: r["batch"])
