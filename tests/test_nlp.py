@@ -370,3 +370,20 @@ def test_padding_rows_are_not_solved():
         r.result,
         [nlp.SolverResult.CONVERGED, nlp.SolverResult.NOT_SOLVED, nlp.SolverResult.CONVERGED],
     )
+
+
+def test_unrolled_rk4_steps_give_the_same_solution():
+    # ShootingProblem.unroll writes an interval's RK4 steps as straight-line code: the same
+    # operations, so the same optimum to round-off and the same iterations.
+    import dataclasses
+
+    config = DiscreteConfig(substeps=5)
+    rolled = shooting_problem(config)
+    unrolled = dataclasses.replace(rolled, unroll=True)
+    p = pendulum_problem("rms", True, 1.1)
+    z0, active = initial_guess(p, config), active_rows(p, config)
+    a = jax.jit(lambda z: nlp.solve(rolled, z, p, ineq_active=active))(z0)
+    b = jax.jit(lambda z: nlp.solve(unrolled, z, p, ineq_active=active))(z0)
+    assert bool(a.converged) and bool(b.converged)
+    assert int(a.iterations) == int(b.iterations)
+    np.testing.assert_allclose(b.z, a.z, rtol=0, atol=1e-10)

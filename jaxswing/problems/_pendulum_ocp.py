@@ -166,9 +166,8 @@ def shooting_problem(config: DiscreteConfig = DiscreteConfig()) -> nlp.ShootingP
         path_constraints=path_constraints,
         # w = (θ, ω, v): only gravity's sin θ is curved, and nothing in the small-angle model
         field_curvature=() if config.linearised else ((0, 0),),
-        # The pendulum's field is a few operations: its 20 RK4 steps as straight-line code
-        # cost little to compile and spare each line-search trial 80 loop passes per interval.
-        unroll=True,
+        # unroll=True (straight-line RK4 steps) is not on: its run-time gain is unmeasured and
+        # it lengthened the compile in the one (loaded-machine) measurement (docs/solver.md).
     )
 
 
