@@ -1,4 +1,4 @@
-"""Command line: `hardware_bridge check|run|probe|zero`. The work is in `runner`; `run` is also
+"""Command line: `hardware_bridge check|run|session|probe|zero`. The work is in `runner`; `run` is also
 callable from Python (`runner.run(parse_run_options([...]))`).
 
 Exit status: 0 clean end (duration reached, Ctrl-C or SIGTERM), 2 bad input (one stderr line naming
@@ -138,48 +138,16 @@ def _rig_options(parser) -> None:
     )
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(
-        prog=PROG,
-        description="Play a jaxswing torque profile on an AK-series "
-        "hip exoskeleton motor (or its simulation).",
-    )
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-
-    check = sub.add_parser("check", help="validate a profile and summarise its torque curve")
-    check.add_argument("profile", metavar="PROFILE.json")
-    check.add_argument("--json", action="store_true", help="print one JSON object")
-    check.add_argument("--motor-config", metavar="FILE|NAME", help="motor config (default AK70-10)")
-    check.add_argument(
-        "--max-torque",
-        type=_positive_float("--max-torque"),
-        metavar="NM",
-        help="extra torque clamp in N*m",
-    )
-
-    run = sub.add_parser("run", help="play a profile on the motor (or --sim)")
-    run.add_argument("profile", metavar="PROFILE.json")
-    _rig_options(run)
-    run.add_argument(
-        "--duration",
-        type=_positive_float("--duration"),
-        metavar="S",
-        help="stop cleanly after S seconds (default: run until Ctrl-C)",
-    )
-    run.add_argument("--log", metavar="FILE", help="CSV log (default bridge_YYYYmmdd-HHMMSS.csv)")
-    run.add_argument(
-        "--transparent",
-        action="store_true",
-        help="zero torque through the whole loop (the unpowered baseline; a dry run)",
-    )
-    run.add_argument(
+def _play_options(parser, metronome_default: str) -> None:
+    """What `run` and `session` share beyond the rig: ramp, limits, encoder, e-stop, metronome."""
+    parser.add_argument(
         "--ramp-s",
         type=_non_negative("--ramp-s"),
         default=3.0,
         metavar="S",
         help="ramp the assistance in over S seconds after the start-up checks (default 3)",
     )
-    caps = run.add_argument_group(
+    caps = parser.add_argument_group(
         "limits", "each narrows the motor config's cap; a value beyond the cap is refused"
     )
     caps.add_argument(
@@ -225,27 +193,27 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="DEG_S",
         help="over-speed trip on the motor's reported speed",
     )
-    run.add_argument(
+    parser.add_argument(
         "--velocity-cutoff-hz",
         type=_positive_float("--velocity-cutoff-hz"),
         default=20.0,
         metavar="HZ",
         help="velocity low-pass cutoff (default 20 Hz)",
     )
-    run.add_argument(
+    parser.add_argument(
         "--encoder",
         default="motor",
         metavar="motor|as5048a[:BUS.DEV]",
         help="angle source (default: the motor's reply)",
     )
-    run.add_argument(
+    parser.add_argument(
         "--estop-gpio",
         type=int,
         metavar="BCM_PIN",
         help="e-stop input: normally-closed contact to GND (Pi only)",
     )
-    run.add_argument("--estop-file", metavar="PATH", help="trip when PATH exists")
-    run.add_argument(
+    parser.add_argument("--estop-file", metavar="PATH", help="trip when PATH exists")
+    parser.add_argument(
         "--realtime",
         type=int,
         nargs="?",
@@ -254,17 +222,81 @@ def build_parser() -> argparse.ArgumentParser:
         help="run the loop SCHED_FIFO at PRIORITY with memory locked (default 40: below the "
         "kernel's CAN IRQ thread at 50; needs root or CAP_SYS_NICE; recommended on the Pi)",
     )
-    run.add_argument(
+    parser.add_argument(
         "--no-status", action="store_true", help="no live status line (off anyway without a tty)"
     )
-    run.add_argument(
+    parser.add_argument(
         "--sim-fault",
         action="append",
         default=[],
         metavar="KIND@SECONDS",
         help="inject a fault in --sim (repeatable)",
     )
+    parser.add_argument(
+        "--metronome",
+        default=metronome_default,
+        metavar="sound|gpio:PIN|none",
+        help="a beat at every swing reversal, every 1/frequency_hz s: a click through the "
+        f"audio output (aplay), a buzzer on a BCM pin, or none (default {metronome_default}; "
+        "the log's beat column marks the beats either way)",
+    )
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(
+        prog=PROG,
+        description="Play a jaxswing torque profile on an AK-series "
+        "hip exoskeleton motor (or its simulation).",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    check = sub.add_parser("check", help="validate a profile and summarise its torque curve")
+    check.add_argument("profile", metavar="PROFILE.json")
+    check.add_argument("--json", action="store_true", help="print one JSON object")
+    check.add_argument("--motor-config", metavar="FILE|NAME", help="motor config (default AK70-10)")
+    check.add_argument(
+        "--max-torque",
+        type=_positive_float("--max-torque"),
+        metavar="NM",
+        help="extra torque clamp in N*m",
+    )
+
+    run = sub.add_parser("run", help="play a profile on the motor (or --sim)")
+    run.add_argument("profile", metavar="PROFILE.json")
+    _rig_options(run)
+    run.add_argument(
+        "--duration",
+        type=_positive_float("--duration"),
+        metavar="S",
+        help="stop cleanly after S seconds (default: run until Ctrl-C)",
+    )
+    run.add_argument("--log", metavar="FILE", help="CSV log (default bridge_YYYYmmdd-HHMMSS.csv)")
+    run.add_argument(
+        "--transparent",
+        action="store_true",
+        help="zero torque through the whole loop (the unpowered baseline; a dry run)",
+    )
+    _play_options(run, metronome_default="none")
     run.add_argument("--sim-report", metavar="FILE", help="write what the simulated motor saw")
+
+    session = sub.add_parser(
+        "session",
+        help="run a session plan (MVC, NE, ZA, every profile x repeat) trial by trial",
+    )
+    session.add_argument("plan", metavar="PLAN.json")
+    session.add_argument("--out", required=True, metavar="DIR", help="where every file goes")
+    session.add_argument(
+        "--yes",
+        action="store_true",
+        help="do not wait for Enter between trials: count down the plan's rest_s instead",
+    )
+    session.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the session in DIR from its first unfinished trial",
+    )
+    _rig_options(session)
+    _play_options(session, metronome_default="sound")
 
     probe = sub.add_parser("probe", help="enter, stream zero torque briefly, print the replies")
     _rig_options(probe)
@@ -288,6 +320,15 @@ def parse_run_options(argv, command_line=None):
     for callers of `runner.run` from Python. `command_line` is recorded in the sidecar."""
     options = build_parser().parse_args(["run", *map(str, argv)])
     options.command_line = list(command_line) if command_line else [PROG, "run", *map(str, argv)]
+    return options
+
+
+def parse_session_options(argv, command_line=None):
+    """Parsed `session` options from a list like `["PLAN.json", "--out", "DIR", "--sim"]`."""
+    options = build_parser().parse_args(["session", *map(str, argv)])
+    options.command_line = (
+        list(command_line) if command_line else [PROG, "session", *map(str, argv)]
+    )
     return options
 
 
@@ -367,6 +408,10 @@ def main(argv=None) -> int:
         if args.command == "zero":
             return runner.zero(args)
         args.command_line = [PROG, *(sys.argv[1:] if argv is None else map(str, argv))]
+        if args.command == "session":
+            from hardware_bridge import session
+
+            return session.run_session(args)
         return runner.run(args).status
     except BrokenPipeError:  # `check ... | head`: the reader left, nothing is wrong
         sys.stdout = open(os.devnull, "w")  # noqa: SIM115 - silence the exit-time flush

@@ -2,7 +2,7 @@
 
 Header: the original seven columns, unchanged because jaxswing's log analysis reads them, then the
 appended ones: `t_s,angle_deg,velocity_deg_s,state,torque_cmd_nm,torque_meas_nm,fault,
-temperature_c,error_code,reply_age_ms,lateness_ms`. Empty angle / measured torque mean "no reply
+temperature_c,error_code,reply_age_ms,lateness_ms,beat`. Empty angle / measured torque mean "no reply
 yet"; empty temperature / error code mean the firmware does not report them (6-byte replies);
 `fault` is empty until a trip, then `kind: detail`. `torque_meas_nm` is the firmware's torque
 estimate (its current times its torque constant) times the motor config's
@@ -21,7 +21,7 @@ import sys
 import threading
 
 LEGACY_HEADER = "t_s,angle_deg,velocity_deg_s,state,torque_cmd_nm,torque_meas_nm,fault"
-APPENDED_COLUMNS = ("temperature_c", "error_code", "reply_age_ms", "lateness_ms")
+APPENDED_COLUMNS = ("temperature_c", "error_code", "reply_age_ms", "lateness_ms", "beat")
 HEADER = LEGACY_HEADER + "," + ",".join(APPENDED_COLUMNS)
 COLUMNS = tuple(HEADER.split(","))
 COLUMN_NOTES = {
@@ -37,6 +37,8 @@ COLUMN_NOTES = {
     "error_code": "motor error code in its reply (empty: not reported by this firmware)",
     "reply_age_ms": "age of the newest motor reply when the cycle used it",
     "lateness_ms": "how late the cycle started after its tick",
+    "beat": "1 in the cycle a metronome beat was due (every 1/frequency_hz s from the loop "
+    "start: a swing reversal), else 0; logged whatever --metronome emits it through",
 }
 
 
@@ -71,12 +73,13 @@ class CycleLog:
         error_code: int | None = None,
         reply_age_ms: float | None = None,
         lateness_ms: float | None = None,
+        beat: int = 0,
     ) -> None:
         self._file.write(
             f"{t_s:.6f},{_num(angle_deg, '.6f')},{velocity_deg_s:.4f},{state},"
             f"{torque_cmd_nm:.6f},{_num(torque_meas_nm, '.4f')},{_clean(fault)},"
             f"{_num(temperature_c, '.0f')},{_num(error_code, 'd')},"
-            f"{_num(reply_age_ms, '.3f')},{_num(lateness_ms, '.3f')}\n"
+            f"{_num(reply_age_ms, '.3f')},{_num(lateness_ms, '.3f')},{beat:d}\n"
         )
         self.rows += 1
 

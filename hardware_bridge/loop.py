@@ -31,6 +31,7 @@ import can
 
 from hardware_bridge.encoder import EncoderError
 from hardware_bridge.fsm import SwingParams, SwingPhase, SwingState, step_swing
+from hardware_bridge.metronome import BeatState, NoMetronome, step_beat
 from hardware_bridge.profile import Profile, evaluate_profile
 from hardware_bridge.safety import (
     Fault,
@@ -64,6 +65,7 @@ class LoopSettings:
     ramp_s: float = 0.0  # assistance grows linearly from 0 to 1 over this, after the checks
     transparent: bool = False  # zero torque throughout (every check still runs)
     torque_constant_correction: float = 1.0  # measured torque = firmware estimate x this
+    beat_period_s: float | None = None  # metronome: a beat every 1/frequency_hz s; None: none
 
     def assistance(self, t_s: float) -> float:
         """The fraction of the profile's torque to request at `t_s` (s since the loop start)."""
@@ -148,11 +150,14 @@ def run_loop(
     direction: int = 1,
     clock=time.monotonic,
     sleep=time.sleep,
+    metronome=None,
 ) -> LoopResult:
     """Run cycles until the duration, a stop request or a trip; return why and how it went.
 
     The motor must already be enabled; disabling it afterwards is the caller's job (always, in a
     `finally`). `direction` maps hip torque to motor torque (motor config `joint.direction`).
+    `metronome` (`hardware_bridge.metronome`) is told of each beat of `settings.beat_period_s`
+    at the start of its cycle, before anything else, so the beat's latency is one clock read.
     """
     period = 1.0 / settings.rate_hz
     overrun_bound = settings.overrun_fraction * period
@@ -170,6 +175,9 @@ def run_loop(
     max_lateness = 0.0
     work_sum = work_max = 0.0
     reason = None
+    beat_state = BeatState()
+    beat_period = settings.beat_period_s
+    metronome = NoMetronome() if metronome is None else metronome
 
     t0 = clock()
     deadline = t0
@@ -185,6 +193,12 @@ def run_loop(
             overruns += 1
         max_lateness = max(max_lateness, lateness)
         t_s = now - t0
+        beat = False
+        if beat_period is not None:
+            beat_state, beat = step_beat(beat_state, t_s, beat_period, period)
+            if beat:
+                metronome.beat(t_s)
+        metronome.cycle(t_s)
 
         shell_fault = None
         try:
@@ -262,6 +276,7 @@ def run_loop(
             error_code=None if reply is None else reply.error_code,
             reply_age_ms=max(reply_age_s, 0.0) * 1e3 if math.isfinite(reply_age_s) else None,
             lateness_ms=lateness * 1e3,
+            beat=int(beat),
         )
         cycles += 1
         work = clock() - now

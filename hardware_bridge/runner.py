@@ -27,6 +27,7 @@ from hardware_bridge import profile as profile_mod
 from hardware_bridge import sim as sim_mod
 from hardware_bridge.encoder import joint_angle_deg
 from hardware_bridge.errors import BadInputError
+from hardware_bridge.metronome import open_metronome, parse_metronome
 from hardware_bridge.motor import Ak70Motor, MotorNotResponding
 from hardware_bridge.motor_config import MotorConfig, load_motor_config
 
@@ -216,6 +217,7 @@ def _prepare_run(options):
     faults = [sim_mod.parse_sim_fault(text) for text in options.sim_fault]
     check_sim_options(options)
     limits = resolve_limits(config, prof, options, options.rate)
+    parse_metronome(getattr(options, "metronome", "none"))
     return config, prof, faults, limits
 
 
@@ -250,13 +252,14 @@ def run(options) -> RunOutcome:
         ramp_s=options.ramp_s,
         transparent=options.transparent,
         torque_constant_correction=config.torque_constant_correction,
+        beat_period_s=1.0 / prof.frequency_hz,
     )
     log_path = options.log or time.strftime("bridge_%Y%m%d-%H%M%S.csv")
     side_path = str(sidecar.sidecar_path(log_path))
     outcome = {"status": EXIT_INTERNAL, "reason": "internal-error", "fault": None}
     stop = StopRequest()
     stop.install()  # first: a signal from here on ends the run through the same path
-    estop = rig = log = angle_source = doc = None
+    estop = rig = log = angle_source = doc = metronome = None
     problems = []
     try:
         try:
@@ -275,6 +278,11 @@ def run(options) -> RunOutcome:
         rig = open_rig(options, config, prof.frequency_hz, faults, on_estop)
         clock, sleep, motor = rig.clock, rig.sleep, rig.motor
         angle_source = _angle_source(options, motor, config)
+        # Before SCHED_FIFO, like the log writer: the sound player's worker keeps normal priority.
+        spec = parse_metronome(getattr(options, "metronome", "none"))
+        metronome, note = open_metronome(spec, options.sim, options.estop_gpio)
+        if note:
+            say(note)
         try:
             cycle_log = CycleLog(log_path)
         except OSError as exc:
@@ -291,6 +299,13 @@ def run(options) -> RunOutcome:
             options=_options_dict(options),
             version=__version__,
         )
+        doc["metronome"] = {
+            "output": str(spec),
+            "emitted_through": "none" if note else str(spec),
+            "note": note,
+            "beat_period_s": settings.beat_period_s,
+            "first_beat_t_s": 0.0,
+        }
         sidecar.write(side_path, doc)
         if not options.sim and options.estop_gpio is None and options.estop_file is None:
             say(
@@ -333,6 +348,7 @@ def run(options) -> RunOutcome:
             direction=config.direction,
             clock=clock,
             sleep=sleep,
+            metronome=metronome,
         )
         problems = _disable(motor)
         if result.fault is not None:
@@ -378,6 +394,10 @@ def run(options) -> RunOutcome:
             estop.restore()
         if angle_source is not None:
             angle_source.close()
+        if metronome is not None:
+            metronome.close()
+            for problem in metronome.problems:
+                say(f"metronome: {problem}")
         report = rig.close() if rig is not None else None
         if report is not None:
             report["bridge_exit_status"] = outcome["status"]
@@ -401,6 +421,7 @@ def run(options) -> RunOutcome:
                 "shutdown_problems": problems,
                 "stats": outcome.get("stats"),
                 "log_rows": None if log is None else log.rows,
+                "metronome_problems": [] if metronome is None else list(metronome.problems),
             }
             sidecar.write(side_path, doc)
 

@@ -50,8 +50,14 @@ def test_log_header_and_rows_reach_the_file_immediately(tmp_path):
     assert HEADER.startswith(
         "t_s,angle_deg,velocity_deg_s,state,torque_cmd_nm,torque_meas_nm,fault,"
     )
-    assert HEADER.split(",")[7:] == ["temperature_c", "error_code", "reply_age_ms", "lateness_ms"]
-    assert lines[1] == "0.000000,-20.000000,1.5000,BACKWARD,0.000000,,,,,,"
+    assert HEADER.split(",")[7:] == [
+        "temperature_c",
+        "error_code",
+        "reply_age_ms",
+        "lateness_ms",
+        "beat",
+    ]
+    assert lines[1] == "0.000000,-20.000000,1.5000,BACKWARD,0.000000,,,,,,,0"
     assert lines[2].split(",")[6] == "estop: emergency; stop now"
     assert len(lines) == 3
     log.close()
