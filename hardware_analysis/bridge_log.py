@@ -34,6 +34,7 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
+import itertools
 import json
 import math
 import sys
@@ -43,7 +44,7 @@ import numpy as np
 
 from hardware_bridge.errors import BadInputError
 from hardware_bridge.log import LEGACY_HEADER
-from hardware_bridge.profile import Profile, evaluate_profile, load_profile
+from hardware_bridge.profile import Profile, evaluate_profile, load_profile, validate_profile
 
 STATES = ("FORWARD", "BACKWARD")
 DEFAULT_MAX_TORQUE_RATE_NM_S = 250.0
@@ -328,6 +329,116 @@ def forward_torque_check(
         "meas_p95_abs_error_nm": stat(meas_error, lambda e: np.percentile(np.abs(e), 95)),
         "meas_rms_error_nm": stat(meas_error, lambda e: np.sqrt(np.mean(e**2))),
         "meas_lag_cycles": lag,
+    }
+
+
+def sidecar_profile(log: BridgeLog) -> Profile:
+    """The profile the run played, from the text its sidecar keeps (not a file that may have
+    changed since). **Raises:** `BridgeLogError` when the log has no sidecar."""
+    if log.sidecar is None:
+        raise BridgeLogError(
+            log.path, "no sidecar (<log>.json): which profile it played is unknown"
+        )
+    content = log.sidecar.get("profile", {}).get("content")
+    try:
+        doc = json.loads(content)
+    except (TypeError, ValueError):
+        raise BridgeLogError(f"{log.path}.json", "the sidecar holds no readable profile") from None
+    return validate_profile(doc, source=f"{log.path}.json")
+
+
+def _run_settings(log: BridgeLog) -> tuple[float | None, float | None, float]:
+    """(rate Hz, torque clamp N·m, rate limit N·m/s) the run enforced, from its sidecar."""
+    safety = (log.sidecar or {}).get("limits", {}).get("safety", {})
+    rate = (log.sidecar or {}).get("options", {}).get("rate")
+    return (
+        None if rate is None else float(rate),
+        safety.get("max_torque_nm"),
+        float(safety.get("max_torque_rate_nm_s", DEFAULT_MAX_TORQUE_RATE_NM_S)),
+    )
+
+
+def swing_cycles(log: BridgeLog) -> dict:
+    """The swings the state machine saw: each cycle runs from one FORWARD onset to the next.
+
+    **Returns:** `cycles` (complete swing cycles), `forward_share` (time in FORWARD over the
+    cycle's length: `mean`, `min`, `max`; a free pendulum at its own rhythm spends half of each
+    cycle going forward), `period_s` (median cycle length) and `half_period_s` (half of it: the
+    time from one reversal to the next, what the metronome beats).
+    """
+    forward = log.forward.astype(int)
+    onsets = np.flatnonzero(np.diff(forward) == 1) + 1
+    if len(onsets) < 2:
+        return {"cycles": 0, "forward_share": None, "period_s": None, "half_period_s": None}
+    t = log.t_s
+    dt = np.diff(t, append=t[-1])
+    shares, periods = [], []
+    for a, b in itertools.pairwise(onsets):
+        length = t[b] - t[a]
+        periods.append(length)
+        shares.append(float(np.sum(dt[a:b] * forward[a:b]) / length))
+    period = float(np.median(periods))
+    return {
+        "cycles": len(periods),
+        "forward_share": {
+            "mean": float(np.mean(shares)),
+            "min": float(np.min(shares)),
+            "max": float(np.max(shares)),
+        },
+        "period_s": period,
+        "half_period_s": period / 2,
+    }
+
+
+def delivery(log: BridgeLog, profile: Profile | None = None) -> dict:
+    """Did the rig deliver the design? One trial's log against the profile it played.
+
+    **Returns:** `on_time_fraction` (cycles that started within half a period of their tick),
+    `torque` ([`forward_torque_check`][] with the run's clamp and rate limit, plus
+    `delivered_fraction`: the least-squares gain of the measured torque on the profile's over
+    FORWARD, along the measured angle and scaled by the start-up window and ramp, 1 when the
+    design is delivered; None when the profile asks for nothing, as in a transparent run), `commanded_max_abs_nm` (the largest
+    command: zero throughout a transparent run), `swings` ([`swing_cycles`][]) and `metronome`
+    (`beat_period_s` from the log's `beat` column, or 1/`frequency_hz` for a log without one,
+    and `period_ratio` = measured reversal interval / beat period: 1 when the subject swung to
+    the beat).
+    """
+    profile = sidecar_profile(log) if profile is None else profile
+    rate, clamp, max_rate = _run_settings(log)
+    timing = cycle_timing(log, rate)
+    torque = forward_torque_check(log, profile, timing["nominal_rate_hz"], clamp, max_rate)
+    fwd = log.forward & np.isfinite(log.angle_deg) & np.isfinite(log.torque_meas_nm)
+    expected = profile_torque(profile, np.nan_to_num(log.angle_deg), clamp) * log.assistance()
+    # Least-squares gain of measured on designed torque: 1 when the rig delivers the design; a
+    # ratio of integrals would be ill-conditioned for a profile that changes sign mid-swing.
+    wanted = expected[fwd]
+    power = float(np.sum(wanted**2))
+    gain = float(np.sum(log.torque_meas_nm[fwd] * wanted)) / power if power > 1e-12 else None
+    torque["delivered_fraction"] = gain
+    swings = swing_cycles(log)
+    beat = log.extra.get("beat")
+    beat_period = 1.0 / profile.frequency_hz
+    source = "frequency_hz"
+    if beat is not None and np.nansum(beat) >= 2:
+        beat_period = float(np.median(np.diff(log.t_s[beat == 1])))
+        source = "beat column"
+    half = swings["half_period_s"]
+    return {
+        "log": log.path,
+        "profile": profile.name,
+        "frequency_hz": profile.frequency_hz,
+        "transparent": bool((log.sidecar or {}).get("options", {}).get("transparent")),
+        "on_time_fraction": timing["on_time_fraction"],
+        "cycles": timing["cycles"],
+        "faults": fault_summary(log)["kinds"],
+        "commanded_max_abs_nm": float(np.max(np.abs(log.torque_cmd_nm))),
+        "torque": torque,
+        "swings": swings,
+        "metronome": {
+            "beat_period_s": beat_period,
+            "from": source,
+            "period_ratio": None if half is None else half / beat_period,
+        },
     }
 
 

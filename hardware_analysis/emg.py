@@ -70,7 +70,19 @@ MUSCLES = ("rf", "bf")
 MUSCLE_NAMES = {"rf": "rectus femoris", "bf": "biceps femoris"}
 BASELINES = ("NE", "ZA")  # no exoskeleton, zero assistance (unpowered exoskeleton)
 HARDWARE_SCHEMA = "jaxswing.hardware/1"
-MANIFEST_KEYS = {"subject", "mvc", "baselines", "trials", "simulation", "synthetic", "columns"}
+MANIFEST_SCHEMA = "jaxswing.session/1"
+MANIFEST_KEYS = {
+    "schema",
+    "subject",
+    "mvc",
+    "baselines",
+    "trials",
+    "simulation",
+    "synthetic",
+    "columns",
+    "baseline_logs",
+    "session",
+}
 
 
 class EMGInputError(ValueError):
@@ -512,6 +524,7 @@ class Trial:
     profile: str
     freq_factor: float
     files: tuple[Path, ...]
+    bridge_logs: tuple[Path, ...] | None = None  # one per file: the bridge's log of that repeat
 
 
 @dataclasses.dataclass(frozen=True)
@@ -526,6 +539,7 @@ class SessionManifest:
     simulation: Path | None = None
     synthetic: bool = False
     columns: Mapping | None = None
+    baseline_logs: Mapping[str, Mapping[float, Path]] = dataclasses.field(default_factory=dict)
 
 
 def freq_key(freq_factor: float) -> float:
@@ -616,13 +630,24 @@ def load_manifest(path) -> SessionManifest:
         if (name, freq_key(k)) in seen:
             raise bad(field, f"{name} at {k:g} appears twice (list its repeats in one trial)")
         seen.add((name, freq_key(k)))
+        logs = t.get("bridge_logs")
+        if logs is not None and (not isinstance(logs, list) or len(logs) != len(files)):
+            raise bad(f"{field}.bridge_logs", "expected one bridge log per file, in its order")
         trials.append(
             Trial(
                 name,
                 freq_key(k),
                 tuple(file_of(f"{field}.files[{j}]", f) for j, f in enumerate(files)),
+                None
+                if logs is None
+                else tuple(file_of(f"{field}.bridge_logs[{j}]", f) for j, f in enumerate(logs)),
             )
         )
+    baseline_logs = {}
+    for cond, entries in (doc.get("baseline_logs") or {}).items():
+        baseline_logs[cond] = {
+            freq_key(float(k)): file_of(f"baseline_logs.{cond}.{k}", f) for k, f in entries.items()
+        }
 
     simulation = doc.get("simulation")
     if simulation is not None:
@@ -643,7 +668,33 @@ def load_manifest(path) -> SessionManifest:
         simulation=simulation,
         synthetic=synthetic,
         columns=columns,
+        baseline_logs=baseline_logs,
     )
+
+
+def captures_of(manifest: SessionManifest) -> list[Path]:
+    """Every EMG capture the manifest names, in the order a session takes them: the MVCs, the
+    baselines (NE, ZA) at the trials' frequencies, then each trial's repeats."""
+    needed = {t.freq_factor for t in manifest.trials}
+    paths = [manifest.mvc[m] for m in MUSCLES]
+    for cond in BASELINES:
+        paths += [f for k, f in sorted(manifest.baselines[cond].items()) if k in needed]
+    for trial in manifest.trials:
+        paths += list(trial.files)
+    return paths
+
+
+def check_captures_exist(manifest: SessionManifest) -> None:
+    """Refuse a session whose captures are not all saved yet, naming the first missing one
+    (with how many more are missing), before any file is read."""
+    missing = [p for p in captures_of(manifest) if not p.is_file()]
+    if missing:
+        more = f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""
+        raise EMGInputError(
+            missing[0],
+            f"EMG capture not found{more}: save each capture under the name the manifest "
+            f"{manifest.path.name} gives it",
+        )
 
 
 # --- a whole session ----------------------------------------------------------------------------

@@ -49,7 +49,8 @@ import json
 import sys
 from pathlib import Path
 
-from hardware_analysis import emg, paper
+from hardware_analysis import bridge_log, emg, paper
+from hardware_bridge.errors import BadInputError
 
 FREQ_LABELS = {k: f"{round(100 * k)}% NF" for k in paper.FREQUENCY_FACTORS}
 SYNTHETIC_LABEL = "SYNTHETIC DATA"
@@ -312,10 +313,153 @@ def figures(hardware: dict, summary: dict | None, out: Path) -> list[Path]:
     return written
 
 
+# --- did the rig deliver the design? ------------------------------------------------------------
+def delivery_reports(manifest: emg.SessionManifest) -> list[dict]:
+    """`bridge_log.delivery` for every bridge log the manifest names (the trials' repeats and
+    the ZA baselines), in the manifest's order."""
+    root = manifest.path.parent
+    reports = []
+
+    def one(path, condition, freq_factor, repeat):
+        report = bridge_log.delivery(bridge_log.load_log(path))
+        report["log"] = emg._rel(path, root)
+        reports.append(
+            {"condition": condition, "freq_factor": freq_factor, "repeat": repeat, **report}
+        )
+
+    for k, path in sorted(manifest.baseline_logs.get("ZA", {}).items()):
+        one(path, "ZA", k, None)
+    for trial in manifest.trials:
+        for j, path in enumerate(trial.bridge_logs or (), start=1):
+            one(path, trial.profile, trial.freq_factor, j)
+    return reports
+
+
+def _fmt(value, spec=".3f", scale=1.0) -> str:
+    return "n/a" if value is None else format(scale * value, spec)
+
+
+def delivery_text(hardware: dict, reports: list[dict]) -> tuple[str, str]:
+    """(md, csv) of the delivery report: one row per trial log."""
+    synthetic = hardware["synthetic"]
+    heading = _title("Delivery: did the rig play the designed torque, to the beat?", synthetic)
+    head = [
+        "condition",
+        "freq_factor",
+        "repeat",
+        "log",
+        "on_time_pct",
+        "cmd_match_pct",
+        "meas_rms_error_nm",
+        "delivered_pct",
+        "cmd_max_abs_nm",
+        "forward_share_pct",
+        "swing_period_s",
+        "beat_period_s",
+        "period_ratio",
+    ]
+    rows = []
+    for r in reports:
+        q, w, m = r["torque"], r["swings"], r["metronome"]
+        share = None if w["forward_share"] is None else w["forward_share"]["mean"]
+        rows.append(
+            [
+                r["condition"],
+                f"{r['freq_factor']:g}",
+                "" if r["repeat"] is None else str(r["repeat"]),
+                r["log"],
+                _fmt(r["on_time_fraction"], ".2f", 100),
+                _fmt(q["cmd_match_fraction"], ".2f", 100),
+                _fmt(q["meas_rms_error_nm"]),
+                _fmt(q["delivered_fraction"], ".1f", 100),
+                _fmt(r["commanded_max_abs_nm"]),
+                _fmt(share, ".1f", 100),
+                _fmt(w["half_period_s"]),
+                _fmt(m["beat_period_s"]),
+                _fmt(m["period_ratio"]),
+            ]
+        )
+    md = [f"# {heading}", ""]
+    md.append(
+        "Per bridge log: on-time = cycles started within half a period of their tick; cmd match "
+        "= FORWARD commands equal to the profile at the measured angle (after the start-up "
+        "window and ramp); delivered = least-squares gain of the measured torque on the "
+        "profile's over FORWARD, 100 % when the design is delivered (n/a where the profile asks "
+        "for nothing: ZA); forward share = time in "
+        "FORWARD per swing cycle; swing period = measured reversal-to-reversal time against "
+        "the metronome's beat period."
+    )
+    if synthetic:
+        md += ["", f"**{SYNTHETIC_LABEL}**: simulated or generated, not measured."]
+    md += ["", _md_table(head, rows)]
+    return "\n".join(md) + "\n", _csv(heading, head, rows)
+
+
+def delivery_figures(hardware: dict, manifest: emg.SessionManifest, out: Path) -> list[Path]:
+    """Per profile (and frequency): commanded and measured torque in FORWARD against the
+    measured angle, every repeat, over the profile's curve."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    written = []
+    for trial in manifest.trials:
+        if not trial.bridge_logs:
+            continue
+        fig, ax = plt.subplots(figsize=(7, 5))
+        profile = None
+        for j, path in enumerate(trial.bridge_logs, start=1):
+            log = bridge_log.load_log(path)
+            profile = bridge_log.sidecar_profile(log)
+            fwd = log.forward & np.isfinite(log.angle_deg)
+            ax.scatter(
+                log.angle_deg[fwd], log.torque_cmd_nm[fwd], s=4, label=f"commanded, repeat {j}"
+            )
+            meas = fwd & np.isfinite(log.torque_meas_nm)
+            ax.scatter(
+                log.angle_deg[meas],
+                log.torque_meas_nm[meas],
+                s=4,
+                marker="x",
+                alpha=0.5,
+                label=f"measured, repeat {j}",
+            )
+        _, clamp, _ = bridge_log._run_settings(log)
+        grid = np.linspace(profile.swing_start_deg, profile.swing_end_deg, 300)
+        ax.plot(
+            grid,
+            bridge_log.profile_torque(profile, grid, clamp),
+            color="k",
+            lw=1.5,
+            label=f"profile {profile.name} (clamped; the ramp-in scales the first swings)",
+        )
+        ax.axhline(0.0, color="0.6", lw=0.8)
+        ax.set_xlabel("hip angle (deg, flexion +)")
+        ax.set_ylabel("torque (N·m, flexion +)")
+        pct = round(100 * trial.freq_factor)
+        ax.set_title(
+            _title(
+                f"{trial.profile} at {pct}% NF: torque in FORWARD vs angle", hardware["synthetic"]
+            ),
+            fontsize=10,
+        )
+        ax.legend(fontsize=7)
+        ax.grid(alpha=0.3)
+        fig.tight_layout()
+        path = out / "figures" / f"delivery_{trial.profile}_{pct}.png"
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        written.append(path)
+    return written
+
+
 # --- main --------------------------------------------------------------------------------------
 def run(manifest_path: str, out_dir: str, make_figures: bool = True) -> dict:
     """Do the whole job; return the hardware.json document. Raises `EMGInputError`/`BadInput`."""
     manifest = emg.load_manifest(manifest_path)
+    emg.check_captures_exist(manifest)
     summary = load_summary(manifest.simulation)
     hardware = emg.analyse_session(manifest)
     out = Path(out_dir)
@@ -340,8 +484,15 @@ def run(manifest_path: str, out_dir: str, make_figures: bool = True) -> dict:
         md, csv = group_table_text(hardware, table, means)
         (out / f"{table}.md").write_text(md, encoding="utf-8")
         (out / f"{table}.csv").write_text(csv, encoding="utf-8")
+    reports = delivery_reports(manifest)
+    if reports:
+        hardware["delivery"] = reports
+        md, csv = delivery_text(hardware, reports)
+        (out / "delivery.md").write_text(md, encoding="utf-8")
+        (out / "delivery.csv").write_text(csv, encoding="utf-8")
     if make_figures:
-        hardware["figures"] = [str(p.relative_to(out)) for p in figures(hardware, summary, out)]
+        written = figures(hardware, summary, out) + delivery_figures(hardware, manifest, out)
+        hardware["figures"] = [str(p.relative_to(out)) for p in written]
     (out / "hardware.json").write_text(json.dumps(hardware, indent=2) + "\n", encoding="utf-8")
     return hardware
 
@@ -358,7 +509,7 @@ def main(argv=None) -> int:
     args = parse_args(sys.argv[1:] if argv is None else argv)
     try:
         hardware = run(args.manifest, args.out, not args.no_figures)
-    except (emg.EMGInputError, BadInput) as exc:
+    except (emg.EMGInputError, bridge_log.BridgeLogError, BadInputError, BadInput) as exc:
         print(f"hardware_compare: error: {exc}", file=sys.stderr)
         return 2
     label = f" [{SYNTHETIC_LABEL}]" if hardware["synthetic"] else ""
@@ -368,7 +519,17 @@ def main(argv=None) -> int:
             f"{r['profile']:>9} {freq:>7}: {_pct(r['vs_no_exo']):>7} % vs NE, "
             f"{_pct(r['vs_unpowered']):>7} % vs ZA{label}"
         )
-    print(f"wrote {Path(args.out) / 'hardware.json'} and tables 2-6{label}")
+    for r in hardware.get("delivery", []):
+        share = r["swings"]["forward_share"]
+        print(
+            f"{r['condition']:>9} {round(100 * r['freq_factor'])}% NF {r['log']}: on time "
+            f"{_fmt(r['on_time_fraction'], '.1f', 100)} %, delivered "
+            f"{_fmt(r['torque']['delivered_fraction'], '.1f', 100)} %, FORWARD "
+            f"{_fmt(None if share is None else share['mean'], '.1f', 100)} % of each swing, "
+            f"swing/beat period {_fmt(r['metronome']['period_ratio'])}{label}"
+        )
+    extra = " and the delivery report" if "delivery" in hardware else ""
+    print(f"wrote {Path(args.out) / 'hardware.json'}, tables 2-6{extra}{label}")
     return 0
 
 

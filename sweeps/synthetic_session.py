@@ -3,6 +3,7 @@
     python sweeps/synthetic_session.py --out DIR [--seed N] [--plant FILE_OR_JSON]
         [--rate-hz 2000] [--duration-s 30] [--format plain|delsys] [--repeat-spread 0.02]
         [--simulation SUMMARY.json]
+    python sweeps/synthetic_session.py --into SESSION.json [--seed N] ...
 
 Writes `DIR/session.json` (a manifest for `sweeps/hardware_compare.py`, with
 `"synthetic": true`), `DIR/plant.json` (the planted truth: eq. 5 vs NE and vs ZA and the repeat
@@ -35,6 +36,10 @@ factor, so the combined activity scales by it too.
 give `"vs_unpowered"` with the same shape as `vs_no_exo` (it must be consistent with one ZA
 capture per frequency). The profiles and frequencies in `vs_no_exo` are the session's trials.
 Default: the paper's Table 2 vs NE, and the ZA/NE ratio implied by Tables 2 and 3.
+
+**`--into SESSION.json`**: the captures a session manifest (`hardware_bridge session`'s
+`session.json`, `"synthetic": true` because it ran `--sim`) names, saved under those names, with
+the paper's Table 2 planted at its cells; nothing already there is overwritten.
 
 Exit status 2 with a one-line message for bad options.
 """
@@ -246,8 +251,10 @@ def generate(
     fmt: str,
     repeat_spread: float,
     simulation: str | None = None,
+    repeats: int = 2,
 ) -> dict:
-    """Write a synthetic session into `out`; return the planted truth (also `plant.json`)."""
+    """Write a synthetic session into `out`; return the planted truth (also `plant.json`).
+    The repeats' levels are spread evenly over ±`repeat_spread`/2 (one repeat: no spread)."""
     out.mkdir(parents=True, exist_ok=True)
     seeds = iter(np.random.SeedSequence(seed).spawn(10_000))
 
@@ -305,7 +312,10 @@ def generate(
                 continue
             level = 1.0 + vs_ne[p][k]
             files = []
-            for i, factor in enumerate((1 + repeat_spread / 2, 1 - repeat_spread / 2), start=1):
+            factors = np.linspace(1 + repeat_spread / 2, 1 - repeat_spread / 2, repeats)
+            if repeats == 1:
+                factors = np.ones(1)
+            for i, factor in enumerate(factors, start=1):
                 scale = level * factor
                 files.append(
                     capture(f"{p.lower()}_{pct}_{i}.csv", swing, {m: scale * base[m] for m in base})
@@ -318,8 +328,8 @@ def generate(
                     "vs_no_exo": level - 1.0,
                     "vs_unpowered": level / za - 1.0,
                     "repeat_spread": {
-                        "vs_no_exo": level * repeat_spread,
-                        "vs_unpowered": level * repeat_spread / za,
+                        "vs_no_exo": level * repeat_spread * (repeats > 1),
+                        "vs_unpowered": level * repeat_spread / za * (repeats > 1),
                     },
                 }
             )
@@ -327,6 +337,57 @@ def generate(
         manifest["simulation"] = simulation
     (out / "session.json").write_text(json.dumps(manifest, indent=2) + "\n", encoding="utf-8")
     (out / "plant.json").write_text(json.dumps(truth, indent=2) + "\n", encoding="utf-8")
+    return truth
+
+
+def into_session(manifest_path: Path, seed: int, rate_hz: float, duration_s: float, fmt: str):
+    """Generate the captures a session manifest (`hardware_bridge session`'s `session.json`)
+    names and save each under its name, for a dry run of the comparison. Planted: the paper's
+    Table 2 at the manifest's cells. Refuses a manifest not marked synthetic (its outputs would
+    pass for measurements) and any capture already there (nothing is overwritten)."""
+    import shutil
+    import tempfile
+
+    try:
+        manifest = json.loads(manifest_path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise BadInput(f"--into: cannot read {manifest_path}: {exc}") from None
+    if manifest.get("synthetic") is not True:
+        raise BadInput(
+            f"--into: {manifest_path} is not marked synthetic: captures made here would pass for measured"
+        )
+    default = paper_plant()
+    vs_ne, repeats = {}, 1
+    for t in manifest.get("trials", []):
+        k = round(float(t["freq_factor"]), 6)
+        if t["profile"] not in default["vs_no_exo"]:
+            raise BadInput(f"--into: no planted value for profile {t['profile']!r}")
+        vs_ne.setdefault(t["profile"], {})[k] = default["vs_no_exo"][t["profile"]][k]
+        repeats = max(repeats, len(t["files"]))
+    if not vs_ne:
+        raise BadInput(f"--into: {manifest_path} lists no trials")
+    plant = {"vs_no_exo": vs_ne, "za_over_ne": default["za_over_ne"]}
+    root = manifest_path.parent
+    names = {}
+    for m in ("rf", "bf"):
+        names[f"mvc_{m}.csv"] = manifest["mvc"][m]
+    for cond, prefix in (("NE", "ne"), ("ZA", "za")):
+        for k, name in manifest["baselines"][cond].items():
+            names[f"{prefix}_{round(100 * float(k))}.csv"] = name
+    for t in manifest["trials"]:
+        pct = round(100 * float(t["freq_factor"]))
+        for i, name in enumerate(t["files"], start=1):
+            names[f"{t['profile'].lower()}_{pct}_{i}.csv"] = name
+    for name in names.values():
+        if (root / name).exists():
+            raise BadInput(f"--into: {root / name} exists (nothing is overwritten)")
+    with tempfile.TemporaryDirectory() as tmp:
+        truth = generate(Path(tmp), plant, seed, rate_hz, duration_s, fmt, 0.02, repeats=repeats)
+        for generated, name in names.items():
+            if (Path(tmp) / generated).exists():
+                (root / name).parent.mkdir(parents=True, exist_ok=True)
+                shutil.copyfile(Path(tmp) / generated, root / name)
+        (root / "plant.json").write_text(json.dumps(truth, indent=2) + "\n", encoding="utf-8")
     return truth
 
 
@@ -343,7 +404,13 @@ class _DurationOf(dict):
 
 def parse_args(argv):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--out", required=True, help="output folder")
+    where = p.add_mutually_exclusive_group(required=True)
+    where.add_argument("--out", help="output folder")
+    where.add_argument(
+        "--into",
+        metavar="SESSION.json",
+        help="save the captures a synthetic session manifest names, under those names",
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--plant", help="JSON file or inline JSON (default: the paper's Tables 2-3)")
     p.add_argument("--rate-hz", type=float, default=2000.0, help="sampling rate (default 2000)")
@@ -372,6 +439,12 @@ def main(argv=None) -> int:
             raise BadInput(f"--rate-hz must be at least 200, got {args.rate_hz:g}")
         if not (math.isfinite(args.duration_s) and args.duration_s > 0):
             raise BadInput(f"--duration-s must be positive, got {args.duration_s:g}")
+        if args.into is not None:
+            truth = into_session(
+                Path(args.into), args.seed, args.rate_hz, args.duration_s, args.format
+            )
+            print(f"SYNTHETIC captures for {len(truth['results'])} trials -> {args.into}")
+            return 0
         out = Path(args.out)
         try:
             out.mkdir(parents=True, exist_ok=True)

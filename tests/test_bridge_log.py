@@ -177,3 +177,42 @@ def test_bad_logs_exit_2_with_one_line(tmp_path, content, words):
     with pytest.raises(bridge_log.BridgeLogError, match=words):
         bridge_log.load_log(path)
     assert bridge_log.main([str(path)]) == 2
+
+
+def test_delivery_reports_the_rig_against_the_design_and_can_fail(sim_log):
+    import dataclasses
+
+    log = bridge_log.load_log(sim_log[0])
+    report = bridge_log.delivery(log)  # the profile comes from the sidecar
+    assert report["profile"] == "RMS" and report["frequency_hz"] == 1.4844
+    assert report["on_time_fraction"] == 1.0
+    assert report["torque"]["cmd_match_fraction"] > 0.99
+    assert abs(report["torque"]["delivered_fraction"] - 1.0) < 0.05
+    assert report["metronome"]["from"] == "beat column"
+    assert report["metronome"]["beat_period_s"] == pytest.approx(1 / 1.4844, abs=2e-3)
+    # a motor that delivers half its command, and a rig stuck in BACKWARD, are seen as such
+    weak = dataclasses.replace(log, torque_meas_nm=0.5 * log.torque_meas_nm)
+    assert bridge_log.delivery(weak)["torque"]["delivered_fraction"] == pytest.approx(0.5, abs=0.03)
+    stuck = dataclasses.replace(log, state=np.full(len(log.t_s), "BACKWARD"))
+    assert bridge_log.swing_cycles(stuck)["cycles"] == 0
+
+
+def test_swing_cycles_measure_forward_share_and_period():
+    t = np.arange(0, 4.0, 0.002)
+    period_s = 0.8
+    forward = ((t - 0.1) % period_s) < 0.3 * period_s  # 30 % of each cycle, from 0.1 s
+    log = bridge_log.BridgeLog(
+        path="synthetic",
+        t_s=t,
+        angle_deg=np.zeros_like(t),
+        velocity_deg_s=np.zeros_like(t),
+        state=np.where(forward, "FORWARD", "BACKWARD"),
+        torque_cmd_nm=np.zeros_like(t),
+        torque_meas_nm=np.zeros_like(t),
+        fault=("",) * len(t),
+    )
+    swings = bridge_log.swing_cycles(log)
+    assert swings["cycles"] == 4
+    assert swings["forward_share"]["mean"] == pytest.approx(0.3, abs=0.005)
+    assert swings["period_s"] == pytest.approx(period_s, abs=0.002)
+    assert swings["half_period_s"] == pytest.approx(period_s / 2, abs=0.001)

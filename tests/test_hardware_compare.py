@@ -316,3 +316,85 @@ def test_delsys_format_session_gives_the_same_numbers(small, tmp_path):
     plain = hardware_compare.run(str(small / "session.json"), str(tmp_path / "p"), False)
     for key in ("vs_no_exo", "vs_unpowered"):
         assert delsys["results"][0][key] == pytest.approx(plain["results"][0][key], abs=1e-6)
+
+
+# --- a session from `hardware_bridge session` -------------------------------------------------
+@pytest.fixture(scope="module")
+def rig_session(tmp_path_factory):
+    """A simulated session: RMS at 90 % and PKK-PW at 110 % NF, two repeats each, plus ZA."""
+    from hardware_bridge import cli
+    from hardware_bridge import session as bridge_session
+    from hardware_bridge.profile import EXAMPLES_DIR
+
+    root = tmp_path_factory.mktemp("rig")
+    for name in ("RMS_90.json", "PKK-PW_110.json"):
+        shutil.copy(EXAMPLES_DIR / name, root / name)
+    plan = {
+        "schema": "hardware_bridge.plan/1",
+        "subject": "S01",
+        "profiles": ["RMS_90.json", "PKK-PW_110.json"],
+        "repeats": 2,
+        "baselines": ["NE", "ZA"],
+        "trial_s": 5,
+        "rest_s": 30,
+        "order": "randomised",
+        "seed": 7,
+    }
+    (root / "plan.json").write_text(json.dumps(plan))
+    out = root / "out"
+    argv = [root / "plan.json", "--out", out, "--yes", "--sim", "--sim-clock", "simulated"]
+    options = cli.parse_session_options([*argv, "--no-status", "--ramp-s", "0.5"])
+    assert bridge_session.run_session(options) == 0
+    return out
+
+
+def test_session_manifest_before_the_captures_names_the_first_missing_one(rig_session):
+    proc = run_compare(rig_session / "session.json", "--out", rig_session / "cmp_missing")
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in proc.stderr
+    assert str(rig_session / "emg" / "mvc_rf.csv") in lines[0] and "not found" in lines[0]
+    assert "(and 9 more)" in lines[0]  # 2 MVC + 2 NE + 2 ZA + 2 profiles x 2 repeats
+
+
+@pytest.mark.slow
+def test_session_manifest_with_captures_gives_tables_and_delivery(rig_session):
+    argv = ["--into", rig_session / "session.json", "--rate-hz", "1000", "--duration-s", "21"]
+    assert synthetic_session.main([str(a) for a in argv]) == 0
+    # a second run would overwrite the captures: refused
+    assert synthetic_session.main([str(a) for a in argv]) == 2
+    out = rig_session / "cmp"
+    proc = run_compare(rig_session / "session.json", "--out", out)
+    assert proc.returncode == 0, proc.stderr
+    for table in ("table2", "table3", "table4", "table5", "table6", "delivery"):
+        assert (out / f"{table}.md").read_text().startswith("# SYNTHETIC DATA")
+    hardware = json.loads((out / "hardware.json").read_text())
+    cells = by_cell(hardware["results"])
+    assert set(cells) == {("RMS", 0.9), ("PKK-PW", 1.1)}
+    assert cells[("RMS", 0.9)]["vs_no_exo"] == pytest.approx(paper.TABLE2["RMS"][0.9], abs=0.01)
+    manifest = json.loads((rig_session / "session.json").read_text())
+    reports = hardware["delivery"]
+    assert len(reports) == 2 + 4
+    logs = {r["log"] for r in reports}
+    assert logs == set(manifest["baseline_logs"]["ZA"].values()) | {
+        log for t in manifest["trials"] for log in t["bridge_logs"]
+    }
+    for r in reports:
+        assert r["on_time_fraction"] == 1.0  # simulated clock: every cycle on its tick
+        swings = r["swings"]
+        assert swings["cycles"] >= 3
+        # the simulated person swings to the profile's frequency, half of each cycle forward
+        assert abs(swings["forward_share"]["mean"] - 0.5) < 0.03
+        assert r["metronome"]["from"] == "beat column"
+        assert r["metronome"]["beat_period_s"] == pytest.approx(1 / r["frequency_hz"], abs=2e-3)
+        assert abs(r["metronome"]["period_ratio"] - 1.0) < 0.02
+        if r["condition"] == "ZA":
+            assert r["transparent"] and r["commanded_max_abs_nm"] == 0.0
+            assert r["torque"]["delivered_fraction"] is None
+        else:
+            assert r["torque"]["cmd_match_fraction"] > 0.99
+            # the simulated motor's estimate follows the command through a 1 ms lag
+            assert abs(r["torque"]["delivered_fraction"] - 1.0) < 0.05
+    for name in ("delivery_RMS_90.png", "delivery_PKK-PW_110.png"):
+        assert (out / "figures" / name).stat().st_size > 10_000
+        assert f"figures/{name}" in hardware["figures"]
