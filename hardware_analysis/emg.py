@@ -54,6 +54,7 @@ rate (to 0.1 %).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import io
 import json
 import math
@@ -65,12 +66,15 @@ import numpy as np
 from scipy import signal
 
 from hardware_analysis import paper
+from hardware_bridge.errors import BadInputError
+from hardware_bridge.jsonfile import validate_against
 
 MUSCLES = ("rf", "bf")
 MUSCLE_NAMES = {"rf": "rectus femoris", "bf": "biceps femoris"}
 BASELINES = ("NE", "ZA")  # no exoskeleton, zero assistance (unpowered exoskeleton)
 HARDWARE_SCHEMA = "jaxswing.hardware/1"
 MANIFEST_SCHEMA = "jaxswing.session/1"
+MANIFEST_SCHEMA_PATH = Path(__file__).with_name("session.schema.json")
 MANIFEST_KEYS = {
     "schema",
     "subject",
@@ -643,6 +647,12 @@ def load_manifest(path) -> SessionManifest:
                 else tuple(file_of(f"{field}.bridge_logs[{j}]", f) for j, f in enumerate(logs)),
             )
         )
+    # The published schema is the whole contract; the checks above come first for their
+    # clearer words on the common mistakes.
+    try:
+        validate_against(load_manifest_schema(), doc)
+    except BadInputError as exc:
+        raise bad(exc.field, exc.message) from None
     baseline_logs = {}
     for cond, entries in (doc.get("baseline_logs") or {}).items():
         baseline_logs[cond] = {
@@ -670,6 +680,12 @@ def load_manifest(path) -> SessionManifest:
         columns=columns,
         baseline_logs=baseline_logs,
     )
+
+
+@functools.cache
+def load_manifest_schema() -> dict:
+    """The session manifest's JSON Schema (`jaxswing.session/1`), shipped beside this module."""
+    return json.loads(MANIFEST_SCHEMA_PATH.read_text(encoding="utf-8"))
 
 
 def captures_of(manifest: SessionManifest) -> list[Path]:

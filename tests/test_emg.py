@@ -1,6 +1,7 @@
 """EMG pipeline (hardware_analysis.emg): loaders, filters, MVC, eq. 5, manifest; the paper's tables."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -302,3 +303,43 @@ def test_simulation_cells_from_summary_profiles():
     assert emg.simulation_cells(summary) == {("RMS", 0.8): pytest.approx(-0.35)}
     assert emg.simulation_cells({"pendulum": []}) == {}
     assert emg.simulation_cells(None) == {}
+
+
+@pytest.mark.parametrize(
+    "change, field",
+    [
+        (lambda d: d.update(schema="jaxswing.session/2"), "schema"),
+        (lambda d: d["trials"][0].update(bridge_logs=["a.log.csv", 3]), r"trials\[0\].bridge_logs"),
+        (lambda d: d["trials"][0].update(notes="x"), r"trials\[0\].notes"),
+        (lambda d: d.update(baseline_logs={"ZA": {"fast": "za.csv"}}), "baseline_logs.ZA"),
+        (lambda d: d.update(baseline_logs={"NE": {}}), "baseline_logs.NE"),
+        (lambda d: d["mvc"].update(rf=""), "mvc.rf"),
+        (lambda d: d.update(subject=12), "subject"),
+    ],
+)
+def test_manifest_is_checked_against_its_published_schema(tmp_path, change, field):
+    doc = json.loads(json.dumps(GOOD))
+    change(doc)
+    path = tmp_path / "session.json"
+    path.write_text(json.dumps(doc))
+    with pytest.raises(emg.EMGInputError, match=field) as info:
+        emg.load_manifest(path)
+    _one_line_naming(info, path)
+
+
+def test_manifest_schema_is_published_and_accepts_bridge_logs(tmp_path):
+    import tomllib
+
+    schema = emg.load_manifest_schema()
+    assert schema["$id"] == emg.MANIFEST_SCHEMA == "jaxswing.session/1"
+    pyproject = tomllib.loads((Path(emg.__file__).parents[1] / "pyproject.toml").read_text())
+    assert "*.json" in pyproject["tool"]["setuptools"]["package-data"]["hardware_analysis"]
+    doc = json.loads(json.dumps(GOOD))
+    doc["schema"] = "jaxswing.session/1"
+    doc["trials"][0]["bridge_logs"] = ["a_log.csv", "b_log.csv"]
+    doc["baseline_logs"] = {"ZA": {"0.8": "za_log.csv"}}
+    path = tmp_path / "session.json"
+    path.write_text(json.dumps(doc))
+    m = emg.load_manifest(path)
+    assert m.trials[0].bridge_logs == (tmp_path / "a_log.csv", tmp_path / "b_log.csv")
+    assert m.baseline_logs == {"ZA": {0.8: tmp_path / "za_log.csv"}}

@@ -398,3 +398,14 @@ def test_session_manifest_with_captures_gives_tables_and_delivery(rig_session):
     for name in ("delivery_RMS_90.png", "delivery_PKK-PW_110.png"):
         assert (out / "figures" / name).stat().st_size > 10_000
         assert f"figures/{name}" in hardware["figures"]
+
+
+def test_bridge_session_json_validates_against_the_manifest_schema(rig_session):
+    from hardware_analysis import emg
+    from hardware_bridge.jsonfile import validate_against
+
+    doc = json.loads((rig_session / "session.json").read_text())
+    validate_against(emg.load_manifest_schema(), doc)  # raises on any violation
+    manifest = emg.load_manifest(rig_session / "session.json")
+    assert all(len(t.bridge_logs) == len(t.files) == 2 for t in manifest.trials)
+    assert set(manifest.baseline_logs["ZA"]) == {0.9, 1.1}
