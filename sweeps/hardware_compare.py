@@ -13,6 +13,11 @@ The manifest (JSON; paths relative to it) names one session's captures:
      "synthetic": false,
      "columns": {"time": "X[s]", "rf": "Sensor 1", "bf": "Sensor 2"}}
 
+A manifest written by `hardware_bridge session` (`"schema": "jaxswing.session/1"`, the
+schema `hardware_analysis/session.schema.json`) also has `bridge_logs` per trial (one per
+file) and `baseline_logs` (`{"ZA": {"0.8": LOG}}`); every capture must then exist under the
+name it gives, or the run exits 2 naming the first one missing.
+
 The RF MVC comes from the `rf` column of its file, the BF MVC from the `bf` column of its own;
 `simulation`, `synthetic` and `columns` (an explicit column mapping for every file) are
 optional. The processing (filters, MVC, RMS, eq. 5) is `hardware_analysis.emg`'s.
@@ -32,6 +37,12 @@ Writes, in DIR:
 - `figures/reduction_by_profile.png` (grouped bars: simulated, vs NE and vs ZA per profile and
   frequency, the repeats' range as error bars) and `figures/sim_vs_measured.png` (scatter of
   measured vs simulated, when a simulation is given).
+
+- with bridge logs: `delivery.md/.csv` and `hardware.json`'s `delivery` (per log:
+  `bridge_log.delivery`: on-time rate, torque against the profile along the measured angle,
+  FORWARD share of each swing, swing period against the beat) and
+  `figures/delivery_<profile>_<pct>.png` (commanded and measured torque vs angle, every
+  repeat, over the profile's curve).
 
 A synthetic session (`"synthetic": true`, from `sweeps/synthetic_session.py`) is labelled
 SYNTHETIC DATA in every md title, every csv's first line (a `#` comment; every csv starts with
