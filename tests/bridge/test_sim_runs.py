@@ -256,7 +256,9 @@ import hardware_bridge.fsm, hardware_bridge.log, hardware_bridge.loop  # noqa: F
 import hardware_bridge.motor, hardware_bridge.profile, hardware_bridge.safety  # noqa: F401
 import hardware_bridge.sim, hardware_bridge.velocity  # noqa: F401
 assert main(["check", sys.argv[1], "--json"]) == 0
-assert main(["run", sys.argv[1], "--sim", "--duration", "0.5", "--log", sys.argv[2]]) == 0
+# Simulated time: this test is about imports, not the host's timing.
+assert main(["run", sys.argv[1], "--sim", "--sim-clock", "simulated", "--duration", "0.5",
+             "--log", sys.argv[2]]) == 0
 loaded = sorted(m for m in sys.modules if m.split(".")[0] in BLOCKED and sys.modules[m] is not None)
 assert not loaded, loaded
 print("NO-JAX-OK")
