@@ -344,3 +344,45 @@ def test_fit_of_pendulum_rms_optimum(rms_solutions, positive_work):
     u = np.asarray(trajectory.torque_nm)
     assert fit.rmse_nm < 0.3 * np.std(u)
     assert is_feasible("rms", fit.params_vec, positive_work)
+
+
+def test_fit_reaches_the_optimum_of_an_independent_solver(rms_solutions):
+    """scipy's least squares on the same residuals from the same starts (best kept) finds the
+    fit of the RMS family to the 110 % rms optimum that `fit_trajectory` reports."""
+    import scipy.optimize
+
+    from jaxswing.profiles import _fit as F
+
+    trajectory = trajectory_of(
+        rms_solutions[(False, 1.1)]["torque_nm"], pendulum_problem("rms", False, 1.1)
+    )
+    fit = fit_trajectory("rms", trajectory, False)
+    angle, torque, weights = (jnp.asarray(x) for x in F.trajectory_fit_data(trajectory))
+    bounds = F.FitOptions().bounds
+
+    @jax.jit
+    def residual_and_jacobian(z):
+        def residual(z):
+            params = from_unconstrained("rms", z, 0.0, bounds)
+            torque_fit = family_torque("rms", params, angle, bounds.swing_deg)
+            return jnp.sqrt(weights) * (torque_fit - torque)
+
+        return residual(z), jax.jacfwd(residual)(z)
+
+    best = None
+    for fractions in F._location_starts(1, F.FitOptions().n_starts):
+        z0 = F._initial_params("rms", jnp.asarray(fractions), angle, torque, weights, 0.0, bounds)
+        ref = scipy.optimize.least_squares(
+            lambda z: np.asarray(residual_and_jacobian(z)[0]),
+            np.asarray(z0),
+            jac=lambda z: np.asarray(residual_and_jacobian(z)[1]),
+            xtol=1e-15,
+            ftol=1e-15,
+            gtol=1e-15,
+        )
+        if best is None or ref.cost < best.cost:
+            best = ref
+    rmse = np.sqrt(2.0 * best.cost / float(jnp.sum(weights)))
+    assert fit.rmse_nm == pytest.approx(rmse, rel=1e-9)
+    params = np.asarray(from_unconstrained("rms", jnp.asarray(best.x), 0.0, bounds))
+    np.testing.assert_allclose(fit.params_vec, params, rtol=1e-6, atol=1e-8)

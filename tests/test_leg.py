@@ -14,11 +14,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import scipy.optimize
 
 from jaxswing.models import _leg as L
 from jaxswing.models import _muscle as M
 from jaxswing.models._integrate import Trajectory, rollout
 from jaxswing.models._params import FREQUENCY_FACTORS
+from jaxswing.problems import _calibration as C
 from jaxswing.problems import calibrate
 
 jax.config.update("jax_enable_x64", True)
@@ -198,6 +200,52 @@ def test_calibrated_swing_is_monotone_and_never_touches_the_bumper_early(trackin
     assert jnp.all(theta[:, :-1] <= THETA_T + math.radians(0.05))
     omega = traj.state[..., L.OMEGA].reshape(len(KS), -1)
     assert jnp.all(omega[:, 1:-1] > -0.01)
+
+
+@jax.jit
+def _calibration_residuals_and_jacobian(log_gains, model):
+    def residuals(z):
+        return C._calibration_residuals(z, model, L.DEFAULT_SUBSTEPS)
+
+    return residuals(log_gains), jax.jacfwd(residuals)(log_gains)
+
+
+def test_calibration_reaches_the_optimum_of_an_independent_solver(tracking):
+    # scipy's trust-region-reflective least squares on the same residuals, from the same
+    # start, with JAX's Jacobian, at 90 % NF (a smooth optimum: gradient ~1e-10 there).
+    _, report = tracking
+    i = 1
+    model = L.muscle_leg(KS[i])
+    ref = scipy.optimize.least_squares(
+        lambda z: np.asarray(_calibration_residuals_and_jacobian(z, model)[0]),
+        np.log(C.GAIN_START["tracking"]),
+        jac=lambda z: np.asarray(_calibration_residuals_and_jacobian(z, model)[1]),
+        method="trf",
+        xtol=1e-15,
+        ftol=1e-15,
+        gtol=1e-15,
+        max_nfev=500,
+    )
+    assert ref.success
+    gains = np.array([report.kp[i], report.ki[i], report.kd[i]])
+    np.testing.assert_allclose(gains, np.exp(ref.x), rtol=1e-7)
+    assert float(report.cost[i]) == pytest.approx(ref.cost, rel=1e-10)
+
+
+def test_calibration_reports_cost_and_gradient_of_its_solution(tracking):
+    # The solver's cost and gradient must be those of the gains it returns (recomputed here
+    # from the gains alone), not of a trial point it rejected.
+    _, report = tracking
+    for i, k in enumerate(KS):
+        z = jnp.log(jnp.array([report.kp[i], report.ki[i], report.kd[i]]))
+        r, jac = _calibration_residuals_and_jacobian(z, L.muscle_leg(k))
+        assert float(report.cost[i]) == pytest.approx(0.5 * float(r @ r), rel=1e-12)
+        grad = float(jnp.max(jnp.abs(jac.T @ r)))
+        assert float(report.gradient_max[i]) == pytest.approx(grad, rel=1e-6, abs=1e-8)
+    # Converged at 80-110 %. Not asserted at 120 %, where the cost is not smooth near the
+    # optimum (the overshoot penalty switches on there) and the 25 iterations stop short of
+    # it (docs/least_squares.md).
+    assert np.all(np.asarray(report.gradient_max[:3]) < 1e-6)
 
 
 def test_paper_setpoint_form(setpoint):
