@@ -9,6 +9,8 @@ from jaxswing.profiles._validate import (
     paired_significance,
     perturbed_subjects,
     population_rms_bio_torque,
+    population_summary,
+    recalibrated_subjects,
 )
 
 
@@ -53,3 +55,67 @@ def test_pure_noise_is_not_significant():
     noisy = base * (1 + 0.01 * rng.standard_normal(100))
     stats = paired_significance(noisy, base)
     assert stats["p_value"] > 0.05
+
+
+# --- the population as a population of people on the rig --------------------------------------
+
+
+@pytest.fixture(scope="module")
+def nominal_80():
+    models, _ = calibrate([0.8])
+    return jax.tree_util.tree_map(lambda x: x[0], models)
+
+
+def _start_bumper_torque(subjects):
+    from jaxswing.models._leg import bumper_torque, initial_state
+
+    x0 = jax.vmap(initial_state)(subjects)
+    return np.asarray(jax.vmap(bumper_torque)(x0[:, 0], x0[:, 1], subjects.bumpers))
+
+
+def test_no_subject_starts_in_the_stop(nominal_80):
+    subjects = perturbed_subjects(nominal_80, 200, seed=5)
+    offsets = np.asarray(subjects.controller.theta0_rad) - nominal_80.controller.theta0_rad
+    assert np.sum(offsets < 0) > 50  # about half start behind the nominal stop
+    assert np.all(_start_bumper_torque(subjects) == 0.0)
+    # The defect this guards against: the stop left at -20 deg launches half of them.
+    old = perturbed_subjects(nominal_80, 200, seed=5, stop_follows_start=False)
+    launched = _start_bumper_torque(old) > 1.0
+    assert np.array_equal(launched, offsets < -1e-4) and launched.sum() > 50
+
+
+def test_recalibrated_subjects_hit_the_timing(nominal_80):
+    from jaxswing.models import swing_report
+
+    subjects = perturbed_subjects(nominal_80, 20, seed=7)
+    perturbed = jax.vmap(swing_report)(subjects)
+    calibrated, meets, report = recalibrated_subjects(subjects, 0.8)
+    assert meets.sum() >= 18
+    after = jax.vmap(swing_report)(calibrated)
+    err = np.abs(np.asarray(after.timing_error_frac))[meets]
+    assert np.all(err < 0.03) and np.all(np.abs(np.asarray(after.theta_end_deg) - 30.0)[meets] < 1)
+    # The perturbation alone (gains not recalibrated) is what misses: recalibration must matter.
+    assert np.max(np.abs(np.asarray(perturbed.timing_error_frac))) > 2 * np.max(err)
+    # The body stays perturbed; only the gains change.
+    np.testing.assert_array_equal(calibrated.leg.mass_kg, subjects.leg.mass_kg)
+    assert not np.allclose(calibrated.controller.kp, subjects.controller.kp)
+
+
+def test_population_summary_excludes_and_reports():
+    rng = np.random.default_rng(1)
+    base = rng.uniform(5, 10, 50)
+    assisted = base * (1 - rng.uniform(0.05, 0.15, 50))
+    included = np.ones(50, bool)
+    included[:5] = False
+    assisted[:5] = 1e3  # excluded subjects must not enter any statistic
+    s = population_summary(assisted, base, included)
+    pr = (assisted[5:] - base[5:]) / base[5:]
+    assert s["n_subjects"] == 45 and s["n_excluded"] == 5
+    assert s["pr_median"] == pytest.approx(np.median(pr))
+    assert s["pr_p05"] == pytest.approx(np.percentile(pr, 5))
+    assert s["pr_p95"] == pytest.approx(np.percentile(pr, 95))
+    assert s["share_improved"] == 1.0
+    assert not s["p_informative"]  # unanimous signs: p is the floor for n
+    mixed = base * (1 + 0.05 * rng.standard_normal(50))
+    m = population_summary(mixed, base)
+    assert 0.0 < m["share_improved"] < 1.0 and m["p_informative"]

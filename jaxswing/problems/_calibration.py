@@ -94,14 +94,15 @@ def _calibration_residuals(log_gains, model, substeps):
     return jnp.concatenate([jnp.stack(terms), prior])
 
 
-def _levenberg_marquardt(model, substeps, iterations):
+def _levenberg_marquardt(model, substeps, iterations, warm_start=False):
     """Minimise ½‖r(z)‖² over log gains z: Levenberg–Marquardt with the exact Jacobian.
 
     The Jacobian of the residuals with respect to the 3 log gains is forward-mode AD through
     the rollout (3 tangents: cheaper than reverse mode here). Each iteration evaluates r and
     its Jacobian once, at the trial point, and keeps it only if the cost fell (else it raises
     the damping): one traced rollout in the loop, which keeps the compile short. Fixed
-    iteration count (vmap-friendly).
+    iteration count (vmap-friendly). With `warm_start`, it starts from the model's own gains
+    (a perturbed subject near a calibrated nominal one) instead of `GAIN_START`.
 
     **Returns:** `(log_gains, cost, gradient_max)`.
     """
@@ -114,6 +115,9 @@ def _levenberg_marquardt(model, substeps, iterations):
     start = w * jnp.log(jnp.asarray(GAIN_START["tracking"])) + (1.0 - w) * jnp.log(
         jnp.asarray(GAIN_START["setpoint"])
     )
+    if warm_start:
+        c = model.controller
+        start = jnp.log(jnp.stack([c.kp, c.ki, c.kd]))
     n_res = jax.eval_shape(residuals, start)[0].shape[0]
 
     def step(carry, _):
@@ -165,11 +169,11 @@ CALIBRATION_CHUNK = 2
 
 
 @functools.cache
-def _batch_calibrator(substeps, iterations):
+def _batch_calibrator(substeps, iterations, warm_start=False):
     """What [`calibrate`][] maps over its blocks of models."""
 
     def one(model):
-        z, cost, grad = _levenberg_marquardt(model, substeps, iterations)
+        z, cost, grad = _levenberg_marquardt(model, substeps, iterations, warm_start)
         calibrated = with_gains(model, *jnp.exp(z))
         return calibrated, cost, grad, swing_report(calibrated, substeps=substeps)
 
@@ -182,6 +186,7 @@ def calibrate(
     *,
     substeps: int = DEFAULT_SUBSTEPS,
     iterations: int = 25,
+    warm_start: bool = False,
 ) -> tuple[MuscleLeg, CalibrationReport]:
     """Calibrate the PID gains so that the unassisted swing reaches the forward bumper at T.
 
@@ -207,6 +212,8 @@ def calibrate(
       `freq_factor`.
     - `substeps`: RK4 steps per knot (static).
     - `iterations`: Levenberg–Marquardt iterations (static).
+    - `warm_start`: start from `model`'s gains instead of `GAIN_START` (static): for subjects
+      perturbed from a calibrated model, which need fewer iterations.
 
     **Returns:** `(calibrated, report)`: the calibrated [`MuscleLeg`][] (leaves with a leading
     frequency axis when `freq_factor` is a sequence) and a [`CalibrationReport`][] (same
@@ -228,10 +235,10 @@ def calibrate(
     # One block per device however large the batch (a population of subjects, say).
     per_device = max(CALIBRATION_CHUNK, -(-shape[0] // runtime.batch_mesh().size))
     calibrated, cost, grad, swing = runtime.map_in_chunks(
-        _batch_calibrator(substeps, iterations),
+        _batch_calibrator(substeps, iterations, warm_start),
         batch,
         per_device,
-        name=f"leg.calibrate({substeps}, {iterations})",
+        name=f"leg.calibrate({substeps}, {iterations}" + (", warm)" if warm_start else ")"),
     )
     c = calibrated.controller
     meets = (

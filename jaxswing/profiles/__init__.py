@@ -40,6 +40,8 @@ from ._validate import (
     paired_significance,
     perturbed_subjects,
     population_rms_bio_torque,
+    population_summary,
+    recalibrated_subjects,
 )
 
 __all__ = [
@@ -64,9 +66,11 @@ __all__ = [
     "params_to_dict",
     "perturbed_subjects",
     "population_rms_bio_torque",
+    "population_summary",
     "profile_document",
     "profile_filename",
     "profile_name",
+    "recalibrated_subjects",
     "reoptimise",
     "trajectory_fit_data",
     "write_profile",

@@ -1,15 +1,31 @@
-"""Validation of profiles against the unassisted leg (eq. 4), with significance.
+"""Validation of profiles against the unassisted leg (eq. 4) over a population of subjects.
 
 PR = (RMS τ_b,assisted − RMS τ_b,unassisted) / RMS τ_b,unassisted, per profile and frequency,
-on the nominal subject and on a Monte-Carlo population of perturbed subjects. Each subject
-differs from the nominal one by independent multiplicative (log-normal) factors on leg mass
-(σ = 10 %), the RF and BF maximum forces (σ = 15 %, independently) and the three PID gains
-(σ = 10 %, one factor each), and by an additive start angle offset (σ = 1°); the gains are
-not recalibrated, as a real subject does not retune for the exoskeleton. Every subject swings
-once unassisted and once with each profile (paired samples); the test is the Wilcoxon
-signed-rank test of assisted against unassisted RMS τ_b (scipy.stats.wilcoxon, two-sided; no
-normality assumed), and the 95 % interval of the mean PR is Student's t interval over subjects.
-A profile that changes nothing (all paired differences exactly 0) gets p = 1.
+on the nominal subject and on a Monte-Carlo population of perturbed subjects.
+
+**The population.** Each subject differs from the nominal one by independent multiplicative
+(log-normal) factors on leg mass (σ = 10 %) and the RF and BF maximum forces (σ = 15 %,
+independently), and by an additive start angle offset (σ = 1°). A subject starts at rest on
+the rig's rear stop, so the stop moves with the start angle: a start inside the stiff stop
+(3·10⁴ N·m/rad: 1° in is 520 N·m) would launch the leg by the bumper instead of the muscles.
+[`perturbed_subjects`][] also perturbs the three PID gains (σ = 10 %, one factor each), and
+[`recalibrated_subjects`][] then replaces them by each subject's own calibration to the
+metronome timing (what a person does who keeps the metronome): a subject is a body, and the
+gains are what that body needs to make the swing in T. A subject whose unassisted swing still
+misses the timing after calibration (`calibration.FEASIBILITY`) is counted and excluded, never
+averaged in.
+
+**What is reported** ([`population_summary`][]): the median PR over the included subjects, its
+5–95 % range and the share of subjects whose RMS τ_b falls, beside the nominal PR. The model is
+deterministic: the spread says how much the effect depends on body mass, strength and start
+posture within the model, not how people would respond. The paired Wilcoxon signed-rank test
+(scipy.stats.wilcoxon, two-sided) of assisted against unassisted RMS τ_b is kept only where it
+is informative: it tests whether the paired differences are centred on zero across the
+modelled population, i.e. whether the sign of the effect is consistent under the modelled
+inter-subject spread. When every subject has the same sign its p-value is the floor set by n
+alone (2·2⁻ⁿ), which adds nothing to "share improved = 0 or 1"; such cells carry
+`p_informative = False`. A profile that changes nothing (all paired differences exactly 0)
+gets p = 1.
 """
 
 from __future__ import annotations
@@ -26,14 +42,30 @@ import scipy.stats
 from .. import runtime
 from .._float64 import require_float64
 from ..models import DEFAULT_SUBSTEPS, MuscleLeg
+from ..problems import calibrate
 from ._reoptimise import _all_params, family_terms, onehot
 
 SPREADS = {"mass": 0.10, "f_max": 0.15, "gains": 0.10, "start_angle_deg": 1.0}
 N_SUBJECTS = 100
 
 
-def perturbed_subjects(model: MuscleLeg, n: int, seed: int = 0, spreads=SPREADS) -> MuscleLeg:
-    """A batch of `n` perturbed copies of `model` (leaves with a leading axis of size n)."""
+def perturbed_subjects(
+    model: MuscleLeg, n: int, seed: int = 0, spreads=SPREADS, *, stop_follows_start: bool = True
+) -> MuscleLeg:
+    """A batch of `n` perturbed copies of `model` (leaves with a leading axis of size n).
+
+    **Arguments:**
+
+    - `model`: the nominal [`MuscleLeg`][].
+    - `n`, `seed`: population size and random seed.
+    - `spreads`: σ of each perturbation (`SPREADS`).
+    - `stop_follows_start`: move the rear bumper by each subject's start-angle offset, so
+      that every subject starts at rest on the stop, never inside it (module docstring).
+      `False` keeps the stop where it is (the old, defective population; for comparison).
+
+    **Returns:** a batched [`MuscleLeg`][]; the gains are perturbed, not recalibrated (see
+    [`recalibrated_subjects`][]).
+    """
     rng = np.random.default_rng(seed)
 
     def factor(sigma):
@@ -43,15 +75,52 @@ def perturbed_subjects(model: MuscleLeg, n: int, seed: int = 0, spreads=SPREADS)
     rf = dataclasses.replace(model.rf, f_max_n=model.rf.f_max_n * factor(spreads["f_max"]))
     bf = dataclasses.replace(model.bf, f_max_n=model.bf.f_max_n * factor(spreads["f_max"]))
     c = model.controller
+    offset = math.radians(spreads["start_angle_deg"]) * rng.standard_normal(n)
     controller = dataclasses.replace(
         c,
         kp=c.kp * factor(spreads["gains"]),
         ki=c.ki * factor(spreads["gains"]),
         kd=c.kd * factor(spreads["gains"]),
-        theta0_rad=c.theta0_rad + math.radians(spreads["start_angle_deg"]) * rng.standard_normal(n),
+        theta0_rad=c.theta0_rad + offset,
     )
-    batch = dataclasses.replace(model, leg=leg, rf=rf, bf=bf, controller=controller)
+    bumpers = model.bumpers
+    if stop_follows_start:
+        bumpers = dataclasses.replace(bumpers, back_rad=bumpers.back_rad + offset)
+    batch = dataclasses.replace(
+        model, leg=leg, rf=rf, bf=bf, bumpers=bumpers, controller=controller
+    )
     return jax.tree_util.tree_map(lambda x: jnp.broadcast_to(jnp.asarray(x, float), (n,)), batch)
+
+
+RECALIBRATION_ITERATIONS = 8
+"""Levenberg–Marquardt iterations of a subject's recalibration, warm-started from its perturbed
+gains: measured, every subject of the default populations that meets the timing after 25
+iterations meets it after 8 (`tests/test_validate.py` checks the timing itself)."""
+
+
+def recalibrated_subjects(
+    subjects: MuscleLeg, freq_factor, *, iterations: int = RECALIBRATION_ITERATIONS
+):
+    """Each subject's own PID gains for the metronome timing at `freq_factor`.
+
+    The calibration is [`calibrate`][]'s, batched over the subjects (and over frequencies, when
+    `freq_factor` is an array of one factor per subject), warm-started from each subject's
+    perturbed gains, which it replaces.
+
+    **Arguments:**
+
+    - `subjects`: a batched [`MuscleLeg`][] (e.g. from [`perturbed_subjects`][]).
+    - `freq_factor`: k, a scalar or one per subject.
+    - `iterations`: Levenberg–Marquardt iterations (static).
+
+    **Returns:** `(calibrated, meets_timing, report)`: the recalibrated subjects, a numpy bool
+    array (n,) saying whose unassisted swing meets `calibration.FEASIBILITY` (the others are to
+    be excluded), and the `CalibrationReport`.
+    """
+    n = jax.tree.leaves(subjects)[0].shape[0]
+    k = jnp.broadcast_to(jnp.asarray(freq_factor, float), (n,))
+    calibrated, report = calibrate(k, subjects, iterations=iterations, warm_start=True)
+    return calibrated, np.asarray(report.meets_timing, bool), report
 
 
 @functools.cache
@@ -89,8 +158,44 @@ def population_rms_bio_torque(subjects, families, params_vecs, substeps=DEFAULT_
     )
 
 
+def population_summary(assisted, unassisted, included=None):
+    """Per-cell population statistics of PR over the included subjects (module docstring).
+
+    **Arguments:**
+
+    - `assisted`, `unassisted`: RMS τ_b per subject (n,), with and without the profile.
+    - `included`: bool (n,), the subjects whose unassisted swing meets the timing (default:
+      all); the others are counted in `n_excluded` and enter no statistic.
+
+    **Returns:** a dict: `pr_median`, `pr_p05`, `pr_p95` (5–95 % range), `share_improved`
+    (fraction of included subjects with lower RMS τ_b), `n_subjects` (included), `n_excluded`,
+    and [`paired_significance`][]'s `pr_mean`, `pr_ci95`, `p_value`, with `p_informative`.
+    """
+    assisted, unassisted = np.asarray(assisted, float), np.asarray(unassisted, float)
+    included = np.ones(assisted.shape, bool) if included is None else np.asarray(included, bool)
+    a, u = assisted[included], unassisted[included]
+    if a.size < 2:
+        raise ValueError(
+            f"population_summary: {a.size} subject(s) meet the timing, at least 2 are needed"
+        )
+    pr = (a - u) / u
+    out = {
+        "pr_median": float(np.median(pr)),
+        "pr_p05": float(np.percentile(pr, 5)),
+        "pr_p95": float(np.percentile(pr, 95)),
+        "share_improved": float(np.mean(a < u)),
+        "n_excluded": int(np.sum(~included)),
+    }
+    out.update(paired_significance(a, u))
+    return out
+
+
 def paired_significance(assisted, unassisted):
-    """Mean PR, its 95 % t interval and the Wilcoxon signed-rank p-value over subjects."""
+    """Mean PR, its 95 % t interval and the Wilcoxon signed-rank p-value over subjects.
+
+    `p_informative` is False when every paired difference has the same sign (or all are zero):
+    the p-value is then fixed by n alone (module docstring).
+    """
     assisted, unassisted = np.asarray(assisted), np.asarray(unassisted)
     pr = (assisted - unassisted) / unassisted
     n = pr.shape[0]
@@ -102,4 +207,12 @@ def paired_significance(assisted, unassisted):
         p = 1.0
     else:
         p = float(scipy.stats.wilcoxon(assisted, unassisted, zero_method="wilcox").pvalue)
-    return {"pr_mean": mean, "pr_ci95": [mean - half, mean + half], "p_value": p, "n_subjects": n}
+    signs = np.sign(diff[diff != 0])
+    informative = bool(signs.size and np.any(signs > 0) and np.any(signs < 0))
+    return {
+        "pr_mean": mean,
+        "pr_ci95": [mean - half, mean + half],
+        "p_value": p,
+        "p_informative": informative,
+        "n_subjects": n,
+    }
