@@ -1,9 +1,16 @@
 """The main job: optimise, validate and export swing-assistance profiles across frequencies.
 
-    python sweeps/freq_weight.py [--out results] [--freqs 0.8,0.9,1.1,1.2] [--stages pendulum] [--smoke]
+    python sweeps/freq_weight.py [--out results] [--freqs 0.8,0.9,1.1,1.2] [--stages pendulum]
+        [--subject FILE.toml] [--smoke]
 
 Writes DIR/summary.json (schema jaxswing.summary/1) and DIR/figures/. A stage run on its
-own updates only its own keys of an existing summary, so nothing earlier is lost.
+own updates only its own keys of an existing summary, so nothing earlier is lost (unless the
+subject changed: then the earlier stages' results are not reused).
+
+Frequency factors must lie in `FREQUENCY_FACTOR_RANGE` (0.6–1.4 of NF), where the PID
+calibration is checked to meet the metronome timing; others are refused up front. A subject
+file (`jaxswing/models/_subject.py`; default: the paper's subject) that cannot be used is
+refused in one line. Both exit with status 2.
 """
 
 from __future__ import annotations
@@ -19,6 +26,9 @@ from pathlib import Path
 
 STAGES = ("pendulum", "muscle", "profiles")
 SCHEMA = "jaxswing.summary/1"
+FREQUENCY_FACTOR_RANGE = (0.6, 1.4)
+"""Frequency factors of NF the job accepts: the calibration meets the timing over this range
+(checked in tests/test_subject.py); outside it the PID swing is not known to be a swing."""
 
 
 class BadInput(Exception):
@@ -35,6 +45,12 @@ def parse_args(argv):
     )
     p.add_argument("--stages", default=",".join(STAGES), help=f"comma list of {', '.join(STAGES)}")
     p.add_argument("--costs", default=None, help="pendulum costs, comma list (default: all six)")
+    p.add_argument(
+        "--subject",
+        default=None,
+        help="subject and device TOML file (default: the paper's subject, "
+        "jaxswing/models/subjects/paper.toml)",
+    )
     p.add_argument("--smoke", action="store_true", help="tiny and fast, for tests")
     p.add_argument(
         "--cpu-devices",
@@ -56,9 +72,15 @@ def parse_args(argv):
         )
     if not args.freqs:
         raise BadInput("--freqs: empty list")
+    lo, hi = FREQUENCY_FACTOR_RANGE
     for k in args.freqs:
         if not math.isfinite(k) or k <= 0:
             raise BadInput(f"--freqs: frequency factor must be positive and finite, got {k}")
+        if not lo <= k <= hi:
+            raise BadInput(
+                f"--freqs: frequency factor {k:g} is outside the supported range [{lo:g}, {hi:g}] "
+                "of NF (where the calibrated swing meets the metronome timing)"
+            )
     args.stages = [s.strip() for s in args.stages.split(",") if s.strip()]
     for s in args.stages:
         if s not in STAGES:
@@ -92,7 +114,13 @@ def main(argv=None):
 
         jaxswing.enable_fast_compile()
         runtime.cpu_devices_per_core(args.cpu_devices)
+        from jaxswing.models import SubjectError, load_subject
         from jaxswing.problems import COSTS
+
+        try:
+            subject = load_subject(args.subject)
+        except SubjectError as e:
+            raise BadInput(f"--subject: {e}")
 
         costs = COSTS if args.costs is None else [c.strip() for c in args.costs.split(",")]
         for c in costs:
@@ -126,7 +154,10 @@ def main(argv=None):
             summary = json.loads(summary_path.read_text())
         except ValueError:
             summary = {}
-    summary.update(pipeline.header(args.freqs, args.smoke))
+    head = pipeline.header(args.freqs, args.smoke, subject)
+    if summary.get("config", {}).get("subject") != head["config"]["subject"]:
+        summary = {}  # another subject: nothing of an earlier run applies
+    summary.update(head)
     summary["created"] = datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
     timing = summary.get("timing", {})
     t_all = time.perf_counter()
@@ -135,14 +166,16 @@ def main(argv=None):
         progress(f"stage {stage}: start")
         if stage == "pendulum":
             summary["pendulum"] = pipeline.pendulum_stage(
-                args.freqs, costs, out, args.smoke, progress
+                args.freqs, costs, out, args.smoke, progress, subject
             )
         elif stage == "muscle":
-            calibration, discrete = pipeline.muscle_stage(args.freqs, out, args.smoke, progress)
+            calibration, discrete = pipeline.muscle_stage(
+                args.freqs, out, args.smoke, progress, subject
+            )
             summary["calibration"], summary["muscle_discrete"] = calibration, discrete
         elif stage == "profiles":
             summary["profiles"] = pipeline.profiles_stage(
-                args.freqs, out, args.smoke, progress, summary
+                args.freqs, out, args.smoke, progress, summary, subject
             )
             pipeline.write_report(summary, out)
         timing[stage] = round(time.perf_counter() - t0, 3)

@@ -412,7 +412,7 @@ def leg_vector_field(
     forces = muscle.element_forces(mus, activation, l_ce, l_mtc)
     tau_b = jnp.sum(muscle.hip_torque(mus, forces.series_elastic_n))
     torque = tau_b + motor_torque_nm + bumper_torque(theta, omega, model.bumpers)
-    domega = -(leg.g_m_s2 / leg.length_m) * jnp.sin(theta) + torque / leg.inertia_kg_m2
+    domega = -leg.gravity_stiffness_s2 * jnp.sin(theta) + torque / leg.inertia_kg_m2
     u, e = controller_output(t, state, model.controller)
     k, pre = model.controller.split_sharpness, model.controller.pre_stimulation
     stim = pre + jnp.stack([_split(u, k), _split(-u, k)])

@@ -21,6 +21,4 @@ def pendulum_vector_field(t, state, torque_nm, leg: LegParams, linearised: bool 
     """
     theta, omega = state[0], state[1]
     gravity = theta if linearised else jnp.sin(theta)
-    return jnp.stack(
-        [omega, -(leg.g_m_s2 / leg.length_m) * gravity + torque_nm / leg.inertia_kg_m2]
-    )
+    return jnp.stack([omega, -leg.gravity_stiffness_s2 * gravity + torque_nm / leg.inertia_kg_m2])

@@ -15,8 +15,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from hardware_analysis import paper
+from hardware_bridge.errors import BadInputError
 
-from ..models import natural_frequency
+from ..models import Subject, natural_frequency
 from ..problems import (
     DEFAULT_W,
     assisted_swing,
@@ -34,11 +35,12 @@ from ..profiles import (
     export_profile,
     family_torque,
     fit_trajectories,
-    paired_significance,
     perturbed_subjects,
     population_rms_bio_torque,
+    population_summary,
     profile_document,
     profile_name,
+    recalibrated_subjects,
     reoptimise,
 )
 from . import _plots as plots
@@ -47,15 +49,23 @@ SOURCES = {"rms": ("pendulum", "rms"), "pkk": ("pendulum", "peak"), "dismm": ("m
 FAMILY_OF = {"RMS": "rms", "PKK": "pkk", "DISMM": "dismm"}
 
 
-def run(freqs, out, smoke, progress, summary=None):
-    """Everything of the stage; returns the summary's `profiles` entries and writes the files."""
+def run(freqs, out, smoke, progress, summary=None, subject: Subject | None = None):
+    """Everything of the stage; returns the summary's `profiles` entries and writes the files.
+
+    A profile the subject's device cannot deliver (the bridge's validator refuses it, e.g. a
+    torque beyond the motor's cap) is reported (`exported: false`, `export_error`) and not
+    written; the other profiles go on.
+    """
     summary = summary or {}
+    subject = Subject() if subject is None else subject
+    leg = subject.leg_params()
+    motor_max = subject.device.max_torque_nm
     freqs = list(freqs)
-    models_batch, _ = calibrate(freqs)
+    models_batch, _ = calibrate(freqs, subject.muscle_leg())
     models = [jax.tree_util.tree_map(lambda x, i=i: x[i], models_batch) for i in range(len(freqs))]
 
     progress("profiles: discrete optima to fit (pendulum rms/peak, muscle eq. 3)")
-    pend = _pendulum_optima(freqs, summary)
+    pend = _pendulum_optima(freqs, summary, leg)
     musc = _muscle_optima(freqs, models, summary)
 
     cases = [
@@ -73,7 +83,7 @@ def run(freqs, out, smoke, progress, summary=None):
         else:
             cost = SOURCES[fam][1]
             u = jnp.asarray(pend[(cost, pw, k)])
-            trajectories[(fam, pw, i)] = trajectory_of(u, pendulum_problem(cost, pw, k))
+            trajectories[(fam, pw, i)] = trajectory_of(u, pendulum_problem(cost, pw, k, leg))
 
     progress(f"profiles: fitting {len(cases)} family profiles")
     fits = {}
@@ -99,12 +109,25 @@ def run(freqs, out, smoke, progress, summary=None):
     _fit_figures(trajectories, fits, reopt, freqs, out)  # drawn while the validation runs
 
     n_subjects = 20 if smoke else N_SUBJECTS
+    progress(
+        f"profiles: recalibrating {n_subjects} perturbed subjects per frequency to the metronome"
+    )
+    populations = [
+        perturbed_subjects(models[i], n_subjects, seed=1000 + i) for i in range(len(freqs))
+    ]
+    # Every frequency's subjects in one batched calibration (one compiled program).
+    everyone_all = jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs), *populations)
+    calibrated_all, meets_all, _ = recalibrated_subjects(
+        everyone_all, np.repeat(np.asarray(freqs, float), n_subjects)
+    )
     progress(f"profiles: validating on {n_subjects} perturbed subjects per frequency")
     entries = []
-    nf = float(natural_frequency())
+    nf = float(natural_frequency(leg))
     (out / "profiles").mkdir(parents=True, exist_ok=True)
     for i, k in enumerate(freqs):
-        subjects = perturbed_subjects(models[i], n_subjects, seed=1000 + i)
+        rows = slice(i * n_subjects, (i + 1) * n_subjects)
+        subjects = jax.tree_util.tree_map(lambda x, rows=rows: x[rows], calibrated_all)
+        included = meets_all[rows]
         here = [c for c in cases if c[2] == i]
         fams = ["rms"] + [c[0] for c in here]
         vecs = [np.zeros(4)] + [reopt[c]["params_vec"] for c in here]
@@ -116,7 +139,7 @@ def run(freqs, out, smoke, progress, summary=None):
         nominal, rms = rms_all[0], rms_all[1:]
         for j, (fam, pw, _) in enumerate(here, start=1):
             r = reopt[(fam, pw, i)]
-            stats = paired_significance(rms[:, j], rms[:, 0])
+            stats = population_summary(rms[:, j], rms[:, 0], included)
             name = profile_name(fam, pw)
             pr = float((nominal[j] - nominal[0]) / nominal[0])
             doc = profile_document(
@@ -126,7 +149,7 @@ def run(freqs, out, smoke, progress, summary=None):
                 k,
                 k * nf,
                 r["params"],
-                limits=default_limits(fam, r["params"]),
+                limits=default_limits(fam, r["params"], motor_max),
                 provenance={
                     "model": "muscle",
                     "cost": "eq3",
@@ -135,7 +158,9 @@ def run(freqs, out, smoke, progress, summary=None):
                     "fitted_to": "-".join(SOURCES[fam]),
                 },
             )
-            path = export_profile(out / "profiles", doc)
+            path, export_error = export_if_deliverable(out / "profiles", doc, motor_max)
+            if path is None:
+                progress(f"  NOT exported: {name} {_pct(k)}: {export_error}")
             entries.append(
                 {
                     "name": name,
@@ -147,10 +172,16 @@ def run(freqs, out, smoke, progress, summary=None):
                     "fit_rmse_nm": fits[(fam, pw, i)].rmse_nm,
                     "fitted_to": "-".join(SOURCES[fam]),
                     "pr": pr,
+                    "pr_median": stats["pr_median"],
+                    "pr_p05": stats["pr_p05"],
+                    "pr_p95": stats["pr_p95"],
+                    "share_improved": stats["share_improved"],
                     "pr_mean": stats["pr_mean"],
                     "pr_ci95": stats["pr_ci95"],
                     "p_value": stats["p_value"],
+                    "p_informative": stats["p_informative"],
                     "n_subjects": stats["n_subjects"],
+                    "n_excluded": stats["n_excluded"],
                     "rms_bio_torque_nm": float(nominal[j]),
                     "rms_bio_torque_unassisted_nm": float(nominal[0]),
                     "motor_effort": r["motor_effort"],
@@ -160,7 +191,9 @@ def run(freqs, out, smoke, progress, summary=None):
                     "dual_infeasibility": r["dual_infeasibility"],
                     "eq3_cost": r["eq3_cost"],
                     "eq3_cost_smoothed": r["eq3_cost_smoothed"],
-                    "file": str(path.relative_to(out)),
+                    "file": None if path is None else str(path.relative_to(out)),
+                    "exported": path is not None,
+                    "export_error": export_error,
                 }
             )
     bad = [e for e in entries if not e["converged"]]
@@ -170,7 +203,19 @@ def run(freqs, out, smoke, progress, summary=None):
     return entries
 
 
-def _pendulum_optima(freqs, summary):
+def export_if_deliverable(directory, doc, motor_max_torque_nm):
+    """Export `doc` if the device can deliver it: `(path, None)`, else `(None, why)`.
+
+    The bridge's validator decides (torque parameters beyond the motor's cap, say); a refused
+    profile leaves no file, and the caller reports it and goes on with the others.
+    """
+    try:
+        return export_profile(directory, doc, motor_max_torque_nm=motor_max_torque_nm), None
+    except BadInputError as exc:
+        return None, f"the device cannot deliver it: {exc}"
+
+
+def _pendulum_optima(freqs, summary, leg=None):
     have = {
         (e["cost"], e["positive_work"], e["freq_factor"]): e["torque_nm"]
         for e in summary.get("pendulum", [])
@@ -178,7 +223,7 @@ def _pendulum_optima(freqs, summary):
     need = [(c, pw, k) for c in ("rms", "peak") for pw in (False, True) for k in freqs]
     missing = [n for n in need if n not in have]
     if missing:
-        results = solve_pendulum([pendulum_problem(*n) for n in missing])
+        results = solve_pendulum([pendulum_problem(*n, leg) for n in missing])
         have.update({n: r["torque_nm"] for n, r in zip(missing, results)})
     return have
 
@@ -255,13 +300,31 @@ def write_table1(entries, freqs, out):
     lines = [
         "# Table 1: percent change in RMS biological torque (eq. 4)",
         "",
-        "Ours (nominal subject; Monte-Carlo mean [95 % CI], p) beside the paper's.",
+        "Ours beside the paper's. Each cell: the nominal subject's PR; over the Monte-Carlo",
+        "population (each subject recalibrated to the metronome, those that miss the timing",
+        "unassisted excluded), the median PR [5–95 % range] and the share of subjects improved;",
+        "p = Wilcoxon signed-rank p-value, shown only where subjects disagree on the sign (it",
+        "tests whether the effect's sign is consistent under the modelled spread of mass,",
+        "strength and start posture; with unanimous signs it is fixed by n alone).",
         "",
         "| profile | " + " | ".join(_pct(k) for k in freqs) + " |",
         "| --- |" + " --- |" * len(freqs),
     ]
     rows = [
-        ["profile", "freq_factor", "pr", "pr_mean", "ci95_low", "ci95_high", "p_value", "paper_pr"]
+        [
+            "profile",
+            "freq_factor",
+            "pr",
+            "pr_median",
+            "pr_p05",
+            "pr_p95",
+            "share_improved",
+            "n_subjects",
+            "n_excluded",
+            "p_value",
+            "p_informative",
+            "paper_pr",
+        ]
     ]
     for name in paper.TABLE1:
         cells = []
@@ -272,12 +335,28 @@ def write_table1(entries, freqs, out):
             if e is None:
                 cells.append(f"n/a (paper {ref_s})")
                 continue
-            lo, hi = e["pr_ci95"]
+            p_s = f", p={e['p_value']:.1g}" if e["p_informative"] else ""
             cells.append(
-                f"{100 * e['pr']:.2f}% ({100 * e['pr_mean']:.1f} [{100 * lo:.1f}, {100 * hi:.1f}], "
-                f"p={e['p_value']:.1g}); paper {ref_s}"
+                f"{100 * e['pr']:.2f}% ({100 * e['pr_median']:.1f} "
+                f"[{100 * e['pr_p05']:.1f}, {100 * e['pr_p95']:.1f}], "
+                f"{100 * e['share_improved']:.0f}% improved{p_s}); paper {ref_s}"
             )
-            rows.append([name, k, e["pr"], e["pr_mean"], lo, hi, e["p_value"], ref])
+            rows.append(
+                [
+                    name,
+                    k,
+                    e["pr"],
+                    e["pr_median"],
+                    e["pr_p05"],
+                    e["pr_p95"],
+                    e["share_improved"],
+                    e["n_subjects"],
+                    e["n_excluded"],
+                    e["p_value"],
+                    e["p_informative"],
+                    ref,
+                ]
+            )
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     lines += [
         "",
@@ -308,9 +387,11 @@ def write_report(summary, out):
         lines += ["**Smoke run**: reduced frequencies, weights and Monte-Carlo population.", ""]
     if entries:
         prs = np.array([e["pr"] for e in entries])
-        # A reduction counts when it is significant and its whole 95 % interval lies below
-        # −0.5 %: a profile that collapsed to ~0 torque can be "significant" at 1e-10 effect.
-        sig = sum(e["p_value"] < 0.05 and e["pr_ci95"][1] < -0.005 for e in entries)
+        # A reduction is robust when every included subject gets it and the population's
+        # 95th percentile lies below −0.5 % (a profile that collapsed to ~0 torque can improve
+        # every subject by 1e-10).
+        robust = sum(e["share_improved"] == 1.0 and e["pr_p95"] < -0.005 for e in entries)
+        excluded = sorted({(e["freq_factor"], e["n_excluded"]) for e in entries})
         conv = sum(e["converged"] for e in entries)
         ref = [
             paper.TABLE1[e["name"]][e["freq_factor"]]
@@ -323,9 +404,17 @@ def write_report(summary, out):
                 f"(paper, same cells: {100 * np.mean(ref):.1f} %)."
             ),
             (
-                f"- Significant reductions (Wilcoxon p < 0.05 over {entries[0]['n_subjects']} perturbed "
-                f"subjects, 95 % interval below −0.5 %): {sig} of {len(entries)} "
-                "(the paper reports all)."
+                f"- Reductions robust over the modelled population "
+                f"({entries[0]['n_subjects'] + entries[0]['n_excluded']} "
+                "perturbed subjects per frequency, each recalibrated to the metronome; every one "
+                f"improved, 95th percentile of PR below −0.5 %): {robust} of {len(entries)} "
+                "(the paper reports p < 0.05 for all). The model is deterministic: this says the "
+                "effect survives the modelled spread of mass, strength and start posture, not that "
+                "people would respond alike."
+            ),
+            (
+                "- Subjects excluded because their unassisted swing misses the timing after "
+                "recalibration: " + ", ".join(f"{_pct(k)} {n}" for k, n in excluded) + "."
             ),
             (
                 f"- Re-optimisations converged to tolerance: {conv} of {len(entries)}"

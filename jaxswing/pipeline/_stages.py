@@ -8,7 +8,7 @@ import math
 import numpy as np
 
 from .._version import __version__
-from ..models import LegParams, natural_frequency, swing_task
+from ..models import Subject, natural_frequency, swing_task
 from ..nlp import SolverOptions
 from ..problems import REGULARISATION, SMOOTHING, DiscreteConfig, pendulum_problem, solve_pendulum
 from . import _plots as plots
@@ -36,10 +36,11 @@ def _say_convergence(stage, entries, describe, progress):
         progress(f"  NOT converged: {describe(e)} {work} {_pct(e['freq_factor'])}")
 
 
-def header(freqs, smoke):
+def header(freqs, smoke, subject: Subject | None = None):
     import jax
 
-    leg = LegParams()
+    subject = Subject() if subject is None else subject
+    leg = subject.leg_params()
     config = SMOKE_CONFIG if smoke else FULL_CONFIG
     task = swing_task(1.0, leg)
     return {
@@ -52,6 +53,7 @@ def header(freqs, smoke):
             "devices": {"platform": jax.devices()[0].platform, "count": jax.device_count()},
             "freq_factors": list(freqs),
             "leg": {k: float(v) for k, v in dataclasses.asdict(leg).items()},
+            "subject": subject.describe(),
             "theta0_deg": math.degrees(task.theta0_rad),
             "thetaT_deg": math.degrees(task.thetaT_rad),
             "discretisation": dataclasses.asdict(config),
@@ -62,16 +64,17 @@ def header(freqs, smoke):
     }
 
 
-def pendulum_stage(freqs, costs, out, smoke, progress):
+def pendulum_stage(freqs, costs, out, smoke, progress, subject: Subject | None = None):
     """Every (cost, work mode, frequency) pendulum optimum with one compiled solver."""
     config = SMOKE_CONFIG if smoke else FULL_CONFIG
+    leg = (Subject() if subject is None else subject).leg_params()
     cases = [(c, pw, k) for c in costs for pw in (False, True) for k in freqs]
     progress(f"pendulum: solving {len(cases)} problems (compile included)")
-    results = solve_pendulum([pendulum_problem(c, pw, k) for c, pw, k in cases], config)
-    nf = float(natural_frequency())
+    results = solve_pendulum([pendulum_problem(c, pw, k, leg) for c, pw, k in cases], config)
+    nf = float(natural_frequency(leg))
     entries = []
     for (cost, pw, k), r in zip(cases, results):
-        task = swing_task(k)
+        task = swing_task(k, leg)
         entries.append(
             {
                 "cost": cost,
@@ -115,12 +118,13 @@ def pendulum_stage(freqs, costs, out, smoke, progress):
 SMOKE_WEIGHTS = (0.99, 0.995)
 
 
-def calibration_stage(freqs, progress):
+def calibration_stage(freqs, progress, subject: Subject | None = None):
     """Calibrated PID gains per frequency: (models batched over freqs, summary entries)."""
     from ..problems import calibrate
 
+    subject = Subject() if subject is None else subject
     progress(f"calibration: PID gains for {len(freqs)} frequencies (compile included)")
-    models, rep = calibrate(list(freqs))
+    models, rep = calibrate(list(freqs), subject.muscle_leg())
     entries = []
     for i, k in enumerate(freqs):
         entries.append(
@@ -148,14 +152,14 @@ def calibration_stage(freqs, progress):
     return models, entries
 
 
-def muscle_stage(freqs, out, smoke, progress):
+def muscle_stage(freqs, out, smoke, progress, subject: Subject | None = None):
     """Calibration, then eq. 3 over weights × work modes × frequencies in one call."""
     import jax
 
     from ..models import muscle_states
     from ..problems import DEFAULT_W, WEIGHTS, assisted_swing, solve_eq3
 
-    models, calibration = calibration_stage(freqs, progress)
+    models, calibration = calibration_stage(freqs, progress, subject)
     weights = sorted(set(SMOKE_WEIGHTS if smoke else WEIGHTS) | {DEFAULT_W})
     cases = [(w, pw, i) for w in weights for pw in (False, True) for i in range(len(freqs))]
     per = [jax.tree_util.tree_map(lambda x, i=i: x[i], models) for _, _, i in cases]
