@@ -9,10 +9,13 @@ from ._calibration import FEASIBILITY, CalibrationReport, calibrate
 from ._costs import COSTS, REGULARISATION, SMOOTHING, exact_costs
 from ._eq3 import (
     DEFAULT_W,
+    EQ3_WEIGHTINGS,
     SWING_MARGIN_DEG,
     WEIGHTS,
     assisted_swing,
     assisted_vector_field,
+    consistent_weight,
+    effort_ratio,
     eq3_cost,
     eq3_terms,
     solve_eq3,
@@ -30,6 +33,7 @@ from ._pendulum_ocp import (
 __all__ = [
     "COSTS",
     "DEFAULT_W",
+    "EQ3_WEIGHTINGS",
     "FEASIBILITY",
     "REGULARISATION",
     "SMOOTHING",
@@ -41,6 +45,8 @@ __all__ = [
     "assisted_swing",
     "assisted_vector_field",
     "calibrate",
+    "consistent_weight",
+    "effort_ratio",
     "eq3_cost",
     "eq3_terms",
     "exact_costs",

@@ -60,6 +60,34 @@ def assisted_vector_field(t, state, motor_torque_nm, model: MuscleLeg):
     return leg_vector_field(t, state, motor_torque_nm * forward_gate(state[OMEGA]), model)
 
 
+EQ3_WEIGHTINGS = ("literal", "consistent")
+
+
+def effort_ratio(w, freq_factor, leg=None, n_knots: int = N_KNOTS):
+    """Effective weight of motor effort against ∫τ_b² dt in eq. 3 as printed [1/s²].
+
+    (1 − w)·τ_mᵀτ_m/Δt = (1 − w)/Δt² · ∫τ_m² dt for a zero-order hold, so relative to w·∫τ_b² dt
+    the motor effort ∫τ_m² dt weighs (1 − w)/(w·Δt²), Δt = T/N: it grows with frequency
+    squared at a fixed w.
+    """
+    from ..models import LegParams, swing_time
+
+    dt = swing_time(freq_factor, LegParams() if leg is None else leg) / n_knots
+    return (1.0 - w) / (w * dt**2)
+
+
+def consistent_weight(freq_factor, w_ref: float = DEFAULT_W, k_ref: float = 1.0, leg=None):
+    """The w at `freq_factor` whose [`effort_ratio`][] equals w_ref's at `k_ref` (100 % NF).
+
+    `consistent` eq. 3 weighting: the same effort weight at every frequency, instead of the
+    printed τ_mᵀτ_m/Δt whose weight grows with k² (`literal`).
+    """
+    target = effort_ratio(w_ref, k_ref, leg)
+    ratio_over_w = effort_ratio(0.5, freq_factor, leg)  # (1 − w)/w = 1 at w = 0.5
+    c = target / ratio_over_w  # (1 − w)/w that gives the target at freq_factor
+    return 1.0 / (1.0 + c)
+
+
 # Jitted: called eagerly (figures, fits), an un-jitted scan compiles anew at every call.
 @functools.partial(jax.jit, static_argnames="substeps")
 def assisted_swing(model: MuscleLeg, motor_torque_knots, substeps: int = DEFAULT_SUBSTEPS):

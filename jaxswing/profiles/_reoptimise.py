@@ -291,7 +291,7 @@ def reoptimise(models, families, start_params, positive_work, w, scales, substep
     - `models`: one calibrated `MuscleLeg` per problem.
     - `families`, `start_params`, `positive_work`: the family, its fitted parameter vector
       and the work mode of each problem.
-    - `w`: the eq. 3 weight; `scales`: the unassisted ∫τ_b² dt of each model.
+    - `w`: the eq. 3 weight (one, or one per problem); `scales`: the unassisted ∫τ_b² dt of each model.
 
     **Returns:** a list of dicts: `params` (JSON names), `params_vec`, `converged`,
     `iterations`, `dual_infeasibility`, `eq3_cost` (the exact profile's) and
@@ -304,7 +304,7 @@ def reoptimise(models, families, start_params, positive_work, w, scales, substep
     problems = FamilyProblem(
         model=stack(models),
         family_onehot=jnp.asarray(np.stack([onehot(f) for f in families])),
-        w=jnp.full(len(models), float(w), dtype=float),
+        w=jnp.broadcast_to(jnp.asarray(w, dtype=float), (len(models),)),
         positive_work=jnp.asarray(positive_work, float),
         scale=jnp.asarray(scales, float),
         z0=jnp.asarray(
@@ -323,7 +323,8 @@ def reoptimise(models, families, start_params, positive_work, w, scales, substep
         bio, motor, rms, theta_end = jax.device_get(
             _terms_jit(substeps)(models[i], jnp.asarray(onehot(family)), _all_params(family, vec))
         )
-        exact = (w * bio + (1 - w) * motor) / float(scales[i])
+        wi = float(np.broadcast_to(np.asarray(w, float), (len(models),))[i])
+        exact = (wi * bio + (1 - wi) * motor) / float(scales[i])
         out.append(
             {
                 "params": params_to_dict(family, vec),
