@@ -89,7 +89,7 @@ def test_recalibrated_subjects_hit_the_timing(nominal_80):
 
     subjects = perturbed_subjects(nominal_80, 20, seed=7)
     perturbed = jax.vmap(swing_report)(subjects)
-    calibrated, meets, report = recalibrated_subjects(subjects, 0.8)
+    calibrated, meets, _ = recalibrated_subjects(subjects, 0.8)
     assert meets.sum() >= 18
     after = jax.vmap(swing_report)(calibrated)
     err = np.abs(np.asarray(after.timing_error_frac))[meets]

@@ -35,6 +35,16 @@ from ._fit import (
     trajectory_fit_data,
 )
 from ._reoptimise import SMOOTHING_DEG, reoptimise
+from ._rig_law import RigLaw, RigState, profile_table, rig_law, rig_step, table_torque
+from ._trial import (
+    N_CYCLES,
+    TrialDevice,
+    batch_trial,
+    simulate_trial,
+    ticks_for,
+    trial_vector_field,
+    wearing,
+)
 from ._validate import (
     N_SUBJECTS,
     paired_significance,
@@ -46,12 +56,17 @@ from ._validate import (
 
 __all__ = [
     "FAMILIES",
+    "N_CYCLES",
     "N_SUBJECTS",
     "PROFILE_NAMES",
     "SMOOTHING_DEG",
     "FamilyBounds",
     "FitOptions",
     "FitResult",
+    "RigLaw",
+    "RigState",
+    "TrialDevice",
+    "batch_trial",
     "default_limits",
     "export_profile",
     "family_torque",
@@ -70,8 +85,16 @@ __all__ = [
     "profile_document",
     "profile_filename",
     "profile_name",
+    "profile_table",
     "recalibrated_subjects",
     "reoptimise",
+    "rig_law",
+    "rig_step",
+    "simulate_trial",
+    "table_torque",
+    "ticks_for",
     "trajectory_fit_data",
+    "trial_vector_field",
+    "wearing",
     "write_profile",
 ]
