@@ -24,7 +24,7 @@ import sys
 import time
 from pathlib import Path
 
-STAGES = ("pendulum", "muscle", "profiles")
+STAGES = ("pendulum", "muscle", "profiles", "trials")
 SCHEMA = "jaxswing.summary/1"
 FREQUENCY_FACTOR_RANGE = (0.6, 1.4)
 """Frequency factors of NF the job accepts: the calibration meets the timing over this range
@@ -155,7 +155,8 @@ def main(argv=None):
         except ValueError:
             summary = {}
     head = pipeline.header(args.freqs, args.smoke, subject)
-    if summary.get("config", {}).get("subject") != head["config"]["subject"]:
+    earlier = summary.get("config", {}).get("subject")
+    if earlier is not None and earlier != head["config"]["subject"]:
         summary = {}  # another subject: nothing of an earlier run applies
     summary.update(head)
     summary["created"] = datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
@@ -178,6 +179,10 @@ def main(argv=None):
                 args.freqs, out, args.smoke, progress, summary, subject
             )
             pipeline.write_report(summary, out)
+        elif stage == "trials":
+            summary["trials"], summary["fidelity"] = pipeline.trials_stage(
+                args.freqs, out, args.smoke, progress, summary, subject
+            )
         timing[stage] = round(time.perf_counter() - t0, 3)
         progress(f"stage {stage}: done in {timing[stage]:.1f} s")
         summary["timing"] = timing

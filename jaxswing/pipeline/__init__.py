@@ -7,12 +7,14 @@ from ._plots import wait as wait_for_figures
 from ._profiles_stage import run as profiles_stage
 from ._profiles_stage import write_report
 from ._stages import header, muscle_stage, pendulum_stage
+from ._trials_stage import run as trials_stage
 
 __all__ = [
     "header",
     "muscle_stage",
     "pendulum_stage",
     "profiles_stage",
+    "trials_stage",
     "wait_for_figures",
     "write_report",
 ]
