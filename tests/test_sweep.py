@@ -193,3 +193,27 @@ def test_smoke_profiles_exported_and_tabulated(smoke):
     assert "Reproduction report" in (out / "report.md").read_text()
     for name in ("fit_rms.png", "fit_pkk.png", "fit_dismm.png", "table1_heatmap.png"):
         assert (out / "figures" / name).stat().st_size > 5000
+
+
+def test_smoke_population_and_trials(smoke):
+    out, summary = smoke
+    for e in summary["profiles"]:
+        assert e["pr_p05"] <= e["pr_median"] <= e["pr_p95"]
+        assert 0.0 <= e["share_improved"] <= 1.0 and e["n_excluded"] >= 0
+        assert e["exported"] and e["export_error"] is None
+    assert summary["config"]["subject"]["segment_model"] == "point-mass"
+    trials = summary["trials"]
+    assert len(trials) == len(summary["profiles"])  # smoke: the headline variant alone
+    for t in trials:
+        assert {
+            "name",
+            "freq_factor",
+            "predicted_vs_no_exo",
+            "predicted_vs_unpowered",
+            "variant",
+        } <= set(t)
+        assert t["headline"] and t["variant"]["segment"] == "winter"
+    (f,) = summary["fidelity"]
+    assert f["headline"] and -1.0 <= f["spearman_table2"] <= 1.0
+    assert "Spearman" in (out / "fidelity.md").read_text()
+    assert (out / "figures" / "fidelity_predicted_vs_measured.png").stat().st_size > 5000
