@@ -35,21 +35,38 @@ from ._fit import (
     trajectory_fit_data,
 )
 from ._reoptimise import SMOOTHING_DEG, reoptimise
+from ._rig_law import RigLaw, RigState, profile_table, rig_law, rig_step, table_torque
+from ._trial import (
+    N_CYCLES,
+    TrialDevice,
+    batch_trial,
+    simulate_trial,
+    ticks_for,
+    trial_vector_field,
+    wearing,
+)
 from ._validate import (
     N_SUBJECTS,
     paired_significance,
     perturbed_subjects,
     population_rms_bio_torque,
+    population_summary,
+    recalibrated_subjects,
 )
 
 __all__ = [
     "FAMILIES",
+    "N_CYCLES",
     "N_SUBJECTS",
     "PROFILE_NAMES",
     "SMOOTHING_DEG",
     "FamilyBounds",
     "FitOptions",
     "FitResult",
+    "RigLaw",
+    "RigState",
+    "TrialDevice",
+    "batch_trial",
     "default_limits",
     "export_profile",
     "family_torque",
@@ -64,10 +81,20 @@ __all__ = [
     "params_to_dict",
     "perturbed_subjects",
     "population_rms_bio_torque",
+    "population_summary",
     "profile_document",
     "profile_filename",
     "profile_name",
+    "profile_table",
+    "recalibrated_subjects",
     "reoptimise",
+    "rig_law",
+    "rig_step",
+    "simulate_trial",
+    "table_torque",
+    "ticks_for",
     "trajectory_fit_data",
+    "trial_vector_field",
+    "wearing",
     "write_profile",
 ]
