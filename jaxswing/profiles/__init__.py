@@ -1,6 +1,7 @@
 """The angle-based profile families (RMS, PKK, DISMM and their positive-work twins): their
 torque curves, the fit to the discrete optima, the re-optimisation on the muscle leg, the
-validation against the unassisted swing (eq. 4), and the export as `jaxswing.profile/1` JSON
+validation against the unassisted swing (eq. 4), the robust design over a population of
+subjects (`_robust`: optax and the sample-average problem; not yet a stage), and the export as `jaxswing.profile/1` JSON
 that `hardware_bridge` plays.
 
 Imports `jaxswing.models`, `jaxswing.nlp`, `jaxswing.problems`, `jaxswing.runtime` and
@@ -36,6 +37,16 @@ from ._fit import (
 )
 from ._reoptimise import SMOOTHING_DEG, reoptimise
 from ._rig_law import RigLaw, RigState, profile_table, rig_law, rig_step, table_torque
+from ._robust import (
+    RobustOptions,
+    cvar,
+    design_subjects,
+    optax_reoptimise,
+    paired_comparison,
+    risk,
+    saa_reoptimise,
+    subject_losses,
+)
 from ._trial import (
     N_CYCLES,
     TrialDevice,
@@ -65,9 +76,12 @@ __all__ = [
     "FitResult",
     "RigLaw",
     "RigState",
+    "RobustOptions",
     "TrialDevice",
     "batch_trial",
+    "cvar",
     "default_limits",
+    "design_subjects",
     "export_profile",
     "family_torque",
     "family_torque_rad",
@@ -76,6 +90,8 @@ __all__ = [
     "fit_trajectory",
     "forward_swing_torque",
     "jax_evaluate",
+    "optax_reoptimise",
+    "paired_comparison",
     "paired_significance",
     "params_from_dict",
     "params_to_dict",
@@ -90,7 +106,10 @@ __all__ = [
     "reoptimise",
     "rig_law",
     "rig_step",
+    "risk",
+    "saa_reoptimise",
     "simulate_trial",
+    "subject_losses",
     "table_torque",
     "ticks_for",
     "trajectory_fit_data",
