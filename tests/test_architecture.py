@@ -2,7 +2,7 @@
 `ast`, so imports inside functions count and nothing is imported to check them).
 
 Imports run one way: sweeps → jaxswing → hardware_analysis → hardware_bridge. Inside jaxswing,
-models → nlp → problems → profiles → pipeline, with runtime for problems and above.
+models → nlp → problems → profiles → hilo → pipeline, with runtime for problems and above.
 """
 
 from __future__ import annotations
@@ -23,7 +23,8 @@ MAY_IMPORT = {
     "nlp": {"models"},
     "problems": {"models", "nlp", "runtime"},
     "profiles": {"models", "nlp", "problems", "runtime"},
-    "pipeline": {"models", "nlp", "problems", "profiles", "runtime"},
+    "hilo": {"models", "nlp", "problems", "profiles", "runtime"},
+    "pipeline": {"models", "nlp", "problems", "profiles", "hilo", "runtime"},
 }
 TOP_PRIVATE = {"_float64", "_pytree", "_version"}
 JAX_FAMILY = {"jax", "jaxlib", "diffrax", "equinox", "optax", "optimistix", "lineax"}

@@ -65,11 +65,14 @@ def _population_rms(substeps):
     return jax.jit(jax.vmap(lambda rows: inner(*rows)))
 
 
-def population_rms_bio_torque(subjects, families, params_vecs, substeps=DEFAULT_SUBSTEPS):
+def population_rms_bio_torque(
+    subjects, families, params_vecs, substeps=DEFAULT_SUBSTEPS, rows_per_device=None
+):
     """RMS τ_b of every subject with every profile: array (n_subjects, n_profiles).
 
     A profile is (family, parameter vector); the zero profile is ("rms", zeros) and gives
-    the unassisted swing.
+    the unassisted swing. `rows_per_device` overrides the block size (subjects per device):
+    a block is padded to it, so a one-subject population wants 1, not the default 51.
     """
     require_float64("population_rms_bio_torque")
     onehots = jnp.asarray(np.stack([onehot(f) for f in families]))
@@ -77,7 +80,9 @@ def population_rms_bio_torque(subjects, families, params_vecs, substeps=DEFAULT_
     stacked = [jnp.stack([lay[i] for lay in layouts]) for i in range(len(layouts[0]))]
     n = jax.tree.leaves(subjects)[0].shape[0]
     per_subject = jax.tree.map(lambda x: jnp.broadcast_to(x, (n, *x.shape)), (onehots, stacked))
-    return runtime.run_blocks(_population_rms(substeps), (subjects, *per_subject))
+    return runtime.run_blocks(
+        _population_rms(substeps), (subjects, *per_subject), rows_per_device=rows_per_device
+    )
 
 
 def paired_significance(assisted, unassisted):

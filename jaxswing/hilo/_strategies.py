@@ -1,0 +1,229 @@
+"""Ask/tell optimisers over one family's parameters: `bo-prior`, `bo`, `cma`, `random`.
+
+**The search space.** A family's free parameters map one-to-one onto the unit cube [0, 1]^d:
+each torque is lo + (hi − lo)·u (lo = 0 for the positive-work twin, else −M; hi = M, M the
+bounds' `max_torque_nm`), and the locations by stick-breaking, so that every u gives ordered
+locations `min_gap_deg` apart inside the swing (RMS's L, PKK's S; DISMM's C1 then C2 in what
+is left above C1). Every point of the cube is a feasible profile, and a positive-work profile
+stays positive.
+
+**The candidates.** Trials are drawn from a fixed scrambled Sobol design of the cube
+(`design(d, n, seed)`), the same design on which the simulation's prediction s is computed
+once per family and frequency, so that s is known exactly at every candidate without a
+simulation per proposal. CMA-ES samples the continuous cube; each sample is played as the
+nearest design point (its cost is told back for the sample).
+
+**Strategies.**
+
+- `bo-prior`: the first trial is the simulation's optimum (argmin s over the design); then
+  noisy EI under the GP with prior mean a + ρ·s (`_gp`).
+- `bo`: the first `N_INIT_BO` trials are design points in a seeded random order; then noisy
+  EI under the GP with a constant mean.
+- `cma`: CMA-ES (`cma`) started at the simulation's optimum, σ₀ = `CMA_SIGMA0` of the cube,
+  default population size, bounded to the cube.
+- `random`: design points in a seeded random order.
+
+The recommendation after any number of trials: for `bo`/`bo-prior` the trial with the
+lowest posterior mean; for `cma` the distribution mean (`xfavorite`) snapped to the design;
+for `random` the trial with the lowest measured cost.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import scipy.stats.qmc
+
+from ..profiles import FamilyBounds
+from ._gp import fit_gp, noisy_expected_improvement, posterior
+
+STRATEGIES = ("bo-prior", "bo", "cma", "random")
+N_INIT_BO = 3
+CMA_SIGMA0 = 0.25
+# A person-facing search stays at assistance levels a wearer tolerates: ±10 N·m, inside the
+# motor's 25 N·m and the bridge's torque caps.
+HILO_BOUNDS = FamilyBounds(max_torque_nm=10.0)
+N_TORQUES = {"rms": 3, "pkk": 2, "dismm": 4}
+N_LOCATIONS = {"rms": 1, "pkk": 1, "dismm": 2}
+
+
+def n_dims(family: str) -> int:
+    if family not in N_TORQUES:
+        raise ValueError(f"unknown profile family {family!r}; choose from rms, pkk, dismm")
+    return N_TORQUES[family] + N_LOCATIONS[family]
+
+
+def to_params(family: str, u, positive_work=False, bounds: FamilyBounds = HILO_BOUNDS):
+    """Parameter vectors (…, n_params) of unit-cube points `u` (…, d) (module docstring);
+    PKK gets its fixed width W appended."""
+    u = np.clip(np.asarray(u, float), 0.0, 1.0)
+    nt = N_TORQUES[family]
+    m = bounds.max_torque_nm
+    lo = 0.0 if positive_work else -m
+    torques = lo + (m - lo) * u[..., :nt]
+    start, end = bounds.swing_deg
+    gap = bounds.min_gap_deg
+    locs = []
+    floor = start
+    k = N_LOCATIONS[family]
+    for j in range(k):
+        # Room for this location and the gaps of those after it.
+        lo_j = floor + gap
+        hi_j = end - gap * (k - j)
+        loc = lo_j + (hi_j - lo_j) * u[..., nt + j]
+        locs.append(loc)
+        floor = loc
+    parts = [torques, np.stack(locs, axis=-1)]
+    if family == "pkk":
+        parts.append(np.full(u.shape[:-1] + (1,), bounds.pkk_width_deg))
+    return np.concatenate(parts, axis=-1)
+
+
+def design(d: int, n: int, seed: int = 0) -> np.ndarray:
+    """A scrambled Sobol design of `n` points (a power of two) in [0, 1]^d."""
+    return scipy.stats.qmc.Sobol(d, scramble=True, seed=seed).random(n)
+
+
+class Optimiser:
+    """One strategy's ask/tell loop over a fixed design.
+
+    **Arguments:**
+
+    - `strategy`: one of `STRATEGIES`.
+    - `candidates`: (n, d) design points on the unit cube.
+    - `prior`: (n,) simulation predictions at the candidates (needed by `bo-prior` and
+      `cma`; `bo` and `random` never read it).
+    - `seed`: every random choice of the run.
+
+    The state is the list of (candidate index, cost) told so far, plus the seed: the
+    optimiser is rebuilt from that alone (CMA-ES by replaying its tells), which is what lets
+    `_state` keep it in a plain JSON file.
+    """
+
+    def __init__(self, strategy, candidates, prior=None, seed=0):
+        if strategy not in STRATEGIES:
+            raise ValueError(f"unknown strategy {strategy!r}; choose from {', '.join(STRATEGIES)}")
+        if strategy in ("bo-prior", "cma") and prior is None:
+            raise ValueError(f"{strategy} needs the simulation's prediction on the design")
+        self.strategy = strategy
+        self.candidates = np.asarray(candidates, float)
+        self.prior = None if prior is None else np.asarray(prior, float)
+        self.seed = int(seed)
+        self.indices: list[int] = []
+        self.costs: list[float] = []
+        self.order = np.random.default_rng(self.seed).permutation(len(self.candidates))
+        self._fit = None
+        self._es = None
+        self._pending: list[np.ndarray] = []  # CMA samples of this generation not yet told
+        self._told: list[tuple[np.ndarray, float]] = []
+        if strategy == "cma":
+            self._start_cma()
+
+    # --- CMA-ES -------------------------------------------------------------------------
+    def _start_cma(self):
+        import cma
+
+        x0 = self.candidates[int(np.argmin(self.prior))]
+        # cma draws from numpy's global generator, which another optimiser (or anything
+        # else) reseeds or advances; its own generator keeps a run reproducible.
+        rng = np.random.default_rng(self.seed + 1)
+        opts = {
+            "seed": self.seed + 1,
+            "bounds": [0.0, 1.0],
+            "verbose": -9,
+            "randn": lambda lam, n: rng.standard_normal((lam, n)),
+        }
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            self._es = cma.CMAEvolutionStrategy(x0, CMA_SIGMA0, opts)
+        self._generation: list[np.ndarray] = []
+
+    def _cma_next(self) -> np.ndarray:
+        if not self._pending:
+            self._generation = [np.asarray(x) for x in self._es.ask()]
+            self._pending = list(self._generation)
+            self._told = []
+        return self._pending[0]
+
+    def _nearest(self, x) -> int:
+        return int(np.argmin(np.sum((self.candidates - x) ** 2, axis=1)))
+
+    # --- ask / tell ---------------------------------------------------------------------
+    def ask(self) -> int:
+        """The design index of the next trial."""
+        n = len(self.indices)
+        if self.strategy == "random":
+            return int(self.order[n % len(self.order)])
+        if self.strategy == "cma":
+            return self._nearest(self._cma_next())
+        if self.strategy == "bo-prior" and n == 0:
+            return int(np.argmin(self.prior))
+        if self.strategy == "bo" and n < N_INIT_BO:
+            return int(self.order[n])
+        fit = self.model()
+        ei = noisy_expected_improvement(
+            fit, self.X, self.y, self._s_obs, self.candidates, self._s_all, seed=self.seed + n
+        )
+        return int(np.argmax(ei))
+
+    def tell(self, index: int, cost: float) -> None:
+        """Record the measured cost of the trial at design index `index`."""
+        index, cost = int(index), float(cost)
+        if not np.isfinite(cost):
+            raise ValueError(f"cost must be finite, got {cost}")
+        self.indices.append(index)
+        self.costs.append(cost)
+        self._fit = None
+        if self.strategy == "cma":
+            x = self._cma_next()
+            self._pending.pop(0)
+            self._told.append((x, cost))
+            if not self._pending:
+                xs, fs = zip(*self._told)
+                self._es.tell(list(xs), list(fs))
+
+    # --- the model ----------------------------------------------------------------------
+    @property
+    def X(self):
+        return self.candidates[self.indices]
+
+    @property
+    def y(self):
+        return np.asarray(self.costs)
+
+    @property
+    def _s_obs(self):
+        return None if self.strategy != "bo-prior" else self.prior[self.indices]
+
+    @property
+    def _s_all(self):
+        return None if self.strategy != "bo-prior" else self.prior
+
+    def model(self):
+        """The GP fitted to the trials so far (bo strategies), cached until the next tell."""
+        if self.strategy not in ("bo", "bo-prior"):
+            raise ValueError(f"{self.strategy} has no GP model")
+        if self._fit is None:
+            # No warm start from the previous fit: a resumed run has none, and must propose
+            # exactly what the uninterrupted one would.
+            self._fit = fit_gp(
+                self.X, self.y, self._s_obs, self.strategy == "bo-prior", seed=self.seed
+            )
+        return self._fit
+
+    def predict(self, Xc, sc=None):
+        """Posterior mean and sd of the cost at unit-cube points `Xc`, with their simulation
+        predictions `sc` (bo-prior only)."""
+        return posterior(self.model(), self.X, self.y, self._s_obs, Xc, sc)
+
+    def recommend(self) -> int:
+        """The design index recommended now (module docstring); needs one trial at least."""
+        if not self.indices:
+            raise ValueError("nothing to recommend before the first trial")
+        if self.strategy == "cma":
+            return self._nearest(np.asarray(self._es.result.xfavorite))
+        if self.strategy == "random" or len(self.indices) < 2:
+            return self.indices[int(np.argmin(self.costs))]
+        mean, _ = self.predict(self.X, self._s_obs)
+        return self.indices[int(np.argmin(mean))]
