@@ -8,6 +8,8 @@ the profile trials are `run` with the session's options (`--transparent` for ZA)
 trips is marked failed with its reason; the operator can repeat it at once (with `--yes` the
 session stops instead: a fault on a person wants a look, not an automatic retry). A session
 stopped part-way (`q`, Ctrl-C, a trip) continues with `--resume` from its first unfinished step.
+A plan that has grown by trials at its end since (the recorded order is a prefix of the new one,
+as when `sweeps/hilo.py next` appends its next profile) resumes too, with the longer order.
 
 Nothing written is ever overwritten: a repeated attempt gets its own files
 (`trial_03_RMS_80_rep1_try2.csv`), and a file already in `DIR` moves the attempt number on.
@@ -187,6 +189,12 @@ def _next_attempt(out: Path, journal: Journal, step) -> int:
 def _write_json(path: Path, doc: dict) -> None:
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
+    os.replace(tmp, path)
+
+
+def _write_json_text(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text, encoding="utf-8")
     os.replace(tmp, path)
 
 
@@ -470,12 +478,24 @@ def _open_dir(args, plan, steps) -> Path:
     if args.resume:
         if not order.exists():
             raise BadInputError("--resume", f"{out} holds no session (no order.csv)")
-        if _read_csv(order) != rows:
+        recorded = _read_csv(order)
+        if rows[: len(recorded)] != recorded:
             raise BadInputError(
                 "--resume",
                 f"the plan's order differs from {order} (a changed plan or seed?): resume with "
                 "the plan that started the session",
             )
+        if len(rows) > len(recorded):
+            # The plan grew by trials at its end (a human-in-the-loop search appends its next
+            # profile): every recorded step keeps its number and name, so the longer order
+            # replaces the old one, and the session's copy of the plan follows it.
+            tmp = order.with_name(order.name + ".tmp")
+            tmp.unlink(missing_ok=True)
+            _write_csv_new(tmp, ORDER_COLUMNS, rows)
+            os.replace(tmp, order)
+            copy = out / "plan.json"
+            if copy.resolve() != Path(plan.path).resolve():
+                _write_json_text(copy, plan.text)
         return out
     for name in ("order.csv", "attempts.csv", "session.json", "plan.json"):
         if (out / name).exists():

@@ -147,3 +147,156 @@ def test_a_proposal_takes_under_a_second():
     t = time.perf_counter()
     opt.ask()
     assert time.perf_counter() - t < 1.0
+
+
+# --- the scripts ------------------------------------------------------------------------------
+def _run(*args, timeout=900):
+    import subprocess
+    import sys
+
+    return subprocess.run(
+        [sys.executable, *map(str, args)], cwd=REPO, capture_output=True, text=True, timeout=timeout
+    )
+
+
+def test_benchmark_quick_writes_its_json():
+    proc = _run("sweeps/hilo_benchmark.py", "--quick", "--json")
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads(proc.stdout)
+    assert doc["synthetic"] is True
+    assert len(doc["results"]) == 4 * 3 * 3
+    cells = {(r["strategy"], r["family"], r["mismatch_spearman"]) for r in doc["results"]}
+    assert ("bo-prior", "DISMM", -0.57) in cells and ("random", "PKK", 0.0) in cells
+    for r in doc["results"]:
+        assert r["people"] == 1 and r["seeds"] == 1
+        assert r["regret_10_pp"] is not None and r["regret_10_pp"] >= 0
+        assert r["regret_20_pp"] is None  # 10 trials only
+    assert doc["max_spearman_error"] < 0.02
+    assert 0 < doc["seconds_per_proposal"] < 1.0
+    assert doc["timing_s"]["total"] > doc["timing_s"]["simulation"] > 0
+
+
+def test_benchmark_bad_option_exits_2():
+    proc = _run("sweeps/hilo_benchmark.py", "--design", "100")
+    assert proc.returncode == 2
+    assert len(proc.stderr.strip().splitlines()) == 1
+
+
+FREQ = 1.2
+
+
+def _write_captures(out: Path, levels: dict[str, float], seed: int):
+    """SYNTHETIC captures for every name in the session's manifest not yet on disk, with
+    eq. 5 vs NE planted at `levels` (profile name -> fraction)."""
+    import shutil
+    import tempfile
+
+    sys_path = str(REPO / "sweeps")
+    import sys
+
+    if sys_path not in sys.path:
+        sys.path.insert(0, sys_path)
+    import synthetic_session
+
+    manifest = json.loads((out / "session.json").read_text())
+    names = {
+        "mvc_rf.csv": manifest["mvc"]["rf"],
+        "mvc_bf.csv": manifest["mvc"]["bf"],
+        "ne_120.csv": manifest["baselines"]["NE"][f"{FREQ:g}"],
+        "za_120.csv": manifest["baselines"]["ZA"][f"{FREQ:g}"],
+    }
+    # The generator plants the paper's six profile names only: the one trial without its
+    # capture yet is generated as "PKK" at its level and saved under its own name.
+    missing = [t for t in manifest["trials"] if not (out / t["files"][0]).exists()]
+    assert len(missing) == 1
+    names["pkk_120_1.csv"] = missing[0]["files"][0]
+    plant = {
+        "vs_no_exo": {"PKK": {FREQ: levels[missing[0]["profile"]]}},
+        "za_over_ne": {FREQ: 1.05},
+    }
+    with tempfile.TemporaryDirectory() as tmp:
+        synthetic_session.generate(Path(tmp), plant, seed, 1000.0, 21.0, "plain", 0.0, repeats=1)
+        for generated, name in names.items():
+            if not (out / name).exists():
+                (out / name).parent.mkdir(parents=True, exist_ok=True)
+                shutil.copyfile(Path(tmp) / generated, out / name)
+
+
+def _session(plan: Path, out: Path, resume: bool):
+    from hardware_bridge import cli
+    from hardware_bridge import session as bridge_session
+
+    argv = [plan, "--out", out, "--yes", "--sim", "--sim-clock", "simulated"]
+    argv += ["--resume"] if resume else []
+    options = cli.parse_session_options([*map(str, argv), "--no-status", "--ramp-s", "0.2"])
+    return bridge_session.run_session(options)
+
+
+def test_session_round_trip(tmp_path):
+    from jaxswing.models import natural_frequency
+    from jaxswing.profiles import profile_document, write_profile
+
+    out = tmp_path
+    first = profile_document(
+        "PKK-start",
+        "pkk",
+        False,
+        FREQ,
+        FREQ * float(natural_frequency()),
+        {"V1": 2.0, "V2": 0.0, "S": 5.0},
+        provenance={"model": "muscle", "cost": "eq3"},
+    )
+    write_profile(out / "profiles" / "PKK-start_120.json", first)
+    plan = {
+        "schema": "hardware_bridge.plan/1",
+        "subject": "S01",
+        "profiles": ["profiles/PKK-start_120.json"],
+        "repeats": 1,
+        "baselines": ["NE", "ZA"],
+        "trial_s": 2,
+        "rest_s": 0,
+        "order": "as-listed",
+    }
+    (out / "start_plan.json").write_text(json.dumps(plan))
+    assert _session(out / "start_plan.json", out, resume=False) == 0
+    _write_captures(out, {"PKK-start": -0.1}, seed=1)
+
+    # No ZA baseline at another frequency; an unknown family: one line, exit 2.
+    bad = _run("sweeps/hilo.py", "next", out, "--family", "PKK", "--freq", "0.9")
+    assert bad.returncode == 2 and "no ZA baseline" in bad.stderr
+    assert len(bad.stderr.strip().splitlines()) == 1
+    bad = _run("sweeps/hilo.py", "next", out, "--family", "XYZ", "--freq", "1.2")
+    assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1
+
+    proc = _run("sweeps/hilo.py", "next", out, "--family", "PKK", "--freq", "1.2", "--design", "64")
+    assert proc.returncode == 0, proc.stderr
+    state = json.loads((out / "hilo_PKK_120.json").read_text())
+    assert state["pending"]["profile"] == "PKK-hilo01" and state["trials"] == []
+    grown = json.loads((out / "plan.json").read_text())
+    assert grown["profiles"][-1] == "profiles/PKK-hilo01_120.json"
+    # A second next before the proposal was played refuses.
+    again = _run("sweeps/hilo.py", "next", out, "--family", "PKK", "--freq", "1.2")
+    assert again.returncode == 2 and "PKK-hilo01" in again.stderr
+
+    assert _session(out / "plan.json", out, resume=True) == 0
+    attempts = (out / "attempts.csv").read_text()
+    assert "trial_04_PKK-hilo01_120_rep1" in attempts and "done" in attempts
+    _write_captures(out, {"PKK-start": -0.1, "PKK-hilo01": -0.2}, seed=2)
+
+    proc = _run("sweeps/hilo.py", "next", out, "--family", "PKK", "--freq", "1.2")
+    assert proc.returncode == 0, proc.stderr
+    state = json.loads((out / "hilo_PKK_120.json").read_text())
+    assert len(state["trials"]) == 1
+    # eq. 5 vs ZA of a planted −20 % vs NE with ZA 5 % above NE: 0.8/1.05 − 1.
+    assert state["trials"][0]["cost"] == pytest.approx(0.8 / 1.05 - 1, abs=0.01)
+    assert state["pending"]["profile"] == "PKK-hilo02"
+
+    best = _run("sweeps/hilo.py", "best", out)
+    assert best.returncode == 0, best.stderr
+    line = json.loads(best.stdout.splitlines()[0])
+    assert line["trials"] == 1 and set(line["params"]) == {"V1", "V2", "S", "W"}
+    assert (out / "hilo_PKK_120.png").stat().st_size > 0
+
+    (out / "hilo_PKK_120.json").write_text("{corrupt")
+    bad = _run("sweeps/hilo.py", "next", out, "--family", "PKK", "--freq", "1.2")
+    assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1
