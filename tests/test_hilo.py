@@ -1,0 +1,302 @@
+"""Human-in-the-loop optimisation (jaxswing.hilo, sweeps/hilo.py, sweeps/hilo_benchmark.py)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from jaxswing import hilo
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _quadratic(u, centre):
+    return 0.5 * np.sum(((u - centre) / 0.4) ** 2, axis=-1) - 0.3
+
+
+def test_gp_posterior_recovers_planted_quadratic_optimum():
+    rng = np.random.default_rng(1)
+    centre = np.array([0.3, 0.7])
+    X = rng.uniform(size=(30, 2))
+    y = _quadratic(X, centre) + 0.01 * rng.standard_normal(30)
+    fit = hilo.fit_gp(X, y, use_prior=False)
+    grid = hilo.design(2, 1024, seed=3)
+    mean, _ = hilo.posterior(fit, X, y, None, grid, None)
+    best = grid[np.argmin(mean)]
+    assert np.linalg.norm(best - centre) < 0.08
+    assert abs(mean.min() - (-0.3)) < 0.03
+    assert fit.noise < 0.05
+    # Noisy EI is largest near the optimum, not at the far corner.
+    ei = hilo.noisy_expected_improvement(fit, X, y, None, grid, None)
+    assert np.all(ei >= 0)
+    assert np.linalg.norm(grid[np.argmax(ei)] - centre) < 0.25
+
+
+def test_rho_zero_ignores_the_prior():
+    rng = np.random.default_rng(2)
+    X = rng.uniform(size=(12, 3))
+    y = _quadratic(X, np.full(3, 0.5)) + 0.02 * rng.standard_normal(12)
+    grid = hilo.design(3, 256, seed=0)
+    s_a, s_b = rng.standard_normal(12), 10 * rng.standard_normal(12)
+    sc_a, sc_b = rng.standard_normal(256), rng.standard_normal(256)
+    fit_a = hilo.fit_gp(X, y, s_a, use_prior=False)
+    fit_b = hilo.fit_gp(X, y, s_b, use_prior=False)
+    assert fit_a.rho == 0.0 and fit_a == fit_b
+    ma, sa = hilo.posterior(fit_a, X, y, s_a, grid, sc_a)
+    mb, sb = hilo.posterior(fit_b, X, y, s_b, grid, sc_b)
+    np.testing.assert_allclose(ma, mb, atol=1e-12)
+    np.testing.assert_allclose(sa, sb, atol=1e-12)
+    # The same fit with the prior switched on does move the mean: the test can fail.
+    fit_c = hilo.fit_gp(X, y, s_b, use_prior=True)
+    fit_c = type(fit_c)(**{**fit_c.__dict__, "rho": 1.0})
+    mc, _ = hilo.posterior(fit_c, X, y, s_b, grid, sc_b)
+    assert np.max(np.abs(mc - ma)) > 0.1
+
+
+def test_a_helpful_prior_is_learned_and_a_misleading_one_is_not_followed():
+    rng = np.random.default_rng(4)
+    X = rng.uniform(size=(20, 2))
+    truth = _quadratic(X, np.array([0.6, 0.4]))
+    y = truth + 0.02 * rng.standard_normal(20)
+    helpful = hilo.fit_gp(X, y, truth, use_prior=True)
+    misleading = hilo.fit_gp(X, y, -truth, use_prior=True)
+    assert helpful.rho > 0.7
+    assert misleading.rho < 0.1
+
+
+@pytest.mark.parametrize("family", ["rms", "pkk", "dismm"])
+@pytest.mark.parametrize("positive_work", [False, True])
+def test_every_cube_point_is_a_feasible_profile(family, positive_work):
+    from jaxswing.profiles._families import is_feasible
+
+    u = np.vstack(
+        [
+            hilo.design(hilo.n_dims(family), 256, 0),
+            np.zeros(hilo.n_dims(family)),
+            np.ones(hilo.n_dims(family)),
+        ]
+    )
+    params = hilo.to_params(family, u, positive_work)
+    assert all(is_feasible(family, p, positive_work, hilo.HILO_BOUNDS) for p in params)
+    if positive_work:
+        assert np.all(params[:, : {"rms": 3, "pkk": 2, "dismm": 4}[family]] >= 0)
+
+
+def _synthetic_prior(family, n):
+    u = hilo.design(hilo.n_dims(family), n, seed=0)
+    return u, _quadratic(u, np.full(u.shape[1], 0.35))
+
+
+@pytest.mark.parametrize("strategy", hilo.STRATEGIES)
+def test_state_survives_stop_and_resume(tmp_path, strategy):
+    family, n = "pkk", 256
+    _, prior = _synthetic_prior(family, n)
+    rng = np.random.default_rng(0)
+    state = hilo.new_state(strategy, family, False, 1.2, 7, n, 0, prior)
+    straight = hilo.optimiser_of(state)
+    proposals = []
+    for _ in range(7):
+        i = straight.ask()
+        cost = float(prior[i] + 0.05 * rng.standard_normal())
+        straight.tell(i, cost)
+        hilo.record_trial(state, i, cost)
+        hilo.save_state(tmp_path / "state.json", state)  # stop here …
+        state = hilo.load_state(tmp_path / "state.json")  # … and resume
+        proposals.append(i)
+    resumed = hilo.optimiser_of(state)
+    assert resumed.ask() == straight.ask()
+    assert [t["index"] for t in state["trials"]] == proposals
+    assert resumed.recommend() == straight.recommend()
+
+
+def test_corrupt_state_is_refused(tmp_path):
+    path = tmp_path / "state.json"
+    path.write_text("{not json")
+    with pytest.raises(hilo.StateError):
+        hilo.load_state(path)
+    path.write_text(json.dumps({"schema": hilo.SCHEMA, "strategy": "bo", "family": "xyz"}))
+    with pytest.raises(hilo.StateError):
+        hilo.load_state(path)
+
+
+def test_bo_prior_finds_the_optimum_of_a_person_its_prior_describes():
+    family, n = "rms", 512
+    u, prior = _synthetic_prior(family, n)
+    rng = np.random.default_rng(3)
+    opt = hilo.Optimiser("bo-prior", u, prior, seed=0)
+    for _ in range(8):
+        i = opt.ask()
+        opt.tell(i, prior[i] + 0.05 * rng.standard_normal())
+    assert prior[opt.recommend()] - prior.min() < 0.02
+
+
+def test_a_proposal_takes_under_a_second():
+    import time
+
+    u, prior = _synthetic_prior("dismm", 1024)
+    opt = hilo.Optimiser("bo-prior", u, prior, seed=0)
+    rng = np.random.default_rng(0)
+    for _ in range(25):
+        i = int(rng.integers(len(u)))
+        opt.tell(i, prior[i] + 0.05 * rng.standard_normal())
+    opt.ask()  # compile
+    opt.tell(3, prior[3])
+    t = time.perf_counter()
+    opt.ask()
+    assert time.perf_counter() - t < 1.0
+
+
+# --- the scripts ------------------------------------------------------------------------------
+def _run(*args, timeout=900):
+    import subprocess
+    import sys
+
+    return subprocess.run(
+        [sys.executable, *map(str, args)], cwd=REPO, capture_output=True, text=True, timeout=timeout
+    )
+
+
+def test_benchmark_quick_writes_its_json():
+    proc = _run("sweeps/hilo_benchmark.py", "--quick", "--json")
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads(proc.stdout)
+    assert doc["synthetic"] is True
+    assert len(doc["results"]) == 4 * 3 * 3
+    cells = {(r["strategy"], r["family"], r["mismatch_spearman"]) for r in doc["results"]}
+    assert ("bo-prior", "DISMM", -0.57) in cells and ("random", "PKK", 0.0) in cells
+    for r in doc["results"]:
+        assert r["people"] == 1 and r["seeds"] == 1
+        assert r["regret_10_pp"] is not None and r["regret_10_pp"] >= 0
+        assert r["regret_20_pp"] is None  # 10 trials only
+    assert doc["max_spearman_error"] < 0.02
+    assert 0 < doc["seconds_per_proposal"] < 1.0
+    assert doc["timing_s"]["total"] > doc["timing_s"]["simulation"] > 0
+
+
+def test_benchmark_bad_option_exits_2():
+    proc = _run("sweeps/hilo_benchmark.py", "--design", "100")
+    assert proc.returncode == 2
+    assert len(proc.stderr.strip().splitlines()) == 1
+
+
+FREQ = 1.2
+
+
+def _write_captures(out: Path, levels: dict[str, float], seed: int):
+    """SYNTHETIC captures for every name in the session's manifest not yet on disk, with
+    eq. 5 vs NE planted at `levels` (profile name -> fraction)."""
+    import shutil
+    import tempfile
+
+    sys_path = str(REPO / "sweeps")
+    import sys
+
+    if sys_path not in sys.path:
+        sys.path.insert(0, sys_path)
+    import synthetic_session
+
+    manifest = json.loads((out / "session.json").read_text())
+    names = {
+        "mvc_rf.csv": manifest["mvc"]["rf"],
+        "mvc_bf.csv": manifest["mvc"]["bf"],
+        "ne_120.csv": manifest["baselines"]["NE"][f"{FREQ:g}"],
+        "za_120.csv": manifest["baselines"]["ZA"][f"{FREQ:g}"],
+    }
+    # The generator plants the paper's six profile names only: the one trial without its
+    # capture yet is generated as "PKK" at its level and saved under its own name.
+    missing = [t for t in manifest["trials"] if not (out / t["files"][0]).exists()]
+    assert len(missing) == 1
+    names["pkk_120_1.csv"] = missing[0]["files"][0]
+    plant = {
+        "vs_no_exo": {"PKK": {FREQ: levels[missing[0]["profile"]]}},
+        "za_over_ne": {FREQ: 1.05},
+    }
+    with tempfile.TemporaryDirectory() as tmp:
+        synthetic_session.generate(Path(tmp), plant, seed, 1000.0, 21.0, "plain", 0.0, repeats=1)
+        for generated, name in names.items():
+            if not (out / name).exists():
+                (out / name).parent.mkdir(parents=True, exist_ok=True)
+                shutil.copyfile(Path(tmp) / generated, out / name)
+
+
+def _session(plan: Path, out: Path, resume: bool):
+    from hardware_bridge import cli
+    from hardware_bridge import session as bridge_session
+
+    argv = [plan, "--out", out, "--yes", "--sim", "--sim-clock", "simulated"]
+    argv += ["--resume"] if resume else []
+    options = cli.parse_session_options([*map(str, argv), "--no-status", "--ramp-s", "0.2"])
+    return bridge_session.run_session(options)
+
+
+def test_session_round_trip(tmp_path):
+    from jaxswing.models import natural_frequency
+    from jaxswing.profiles import profile_document, write_profile
+
+    out = tmp_path
+    first = profile_document(
+        "PKK-start",
+        "pkk",
+        False,
+        FREQ,
+        FREQ * float(natural_frequency()),
+        {"V1": 2.0, "V2": 0.0, "S": 5.0},
+        provenance={"model": "muscle", "cost": "eq3"},
+    )
+    write_profile(out / "profiles" / "PKK-start_120.json", first)
+    plan = {
+        "schema": "hardware_bridge.plan/1",
+        "subject": "S01",
+        "profiles": ["profiles/PKK-start_120.json"],
+        "repeats": 1,
+        "baselines": ["NE", "ZA"],
+        "trial_s": 2,
+        "rest_s": 0,
+        "order": "as-listed",
+    }
+    (out / "start_plan.json").write_text(json.dumps(plan))
+    assert _session(out / "start_plan.json", out, resume=False) == 0
+    _write_captures(out, {"PKK-start": -0.1}, seed=1)
+
+    # No ZA baseline at another frequency; an unknown family: one line, exit 2.
+    bad = _run("sweeps/hilo.py", "next", out, "--family", "PKK", "--freq", "0.9")
+    assert bad.returncode == 2 and "no ZA baseline" in bad.stderr
+    assert len(bad.stderr.strip().splitlines()) == 1
+    bad = _run("sweeps/hilo.py", "next", out, "--family", "XYZ", "--freq", "1.2")
+    assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1
+
+    proc = _run("sweeps/hilo.py", "next", out, "--family", "PKK", "--freq", "1.2", "--design", "64")
+    assert proc.returncode == 0, proc.stderr
+    state = json.loads((out / "hilo_PKK_120.json").read_text())
+    assert state["pending"]["profile"] == "PKK-hilo01" and state["trials"] == []
+    grown = json.loads((out / "plan.json").read_text())
+    assert grown["profiles"][-1] == "profiles/PKK-hilo01_120.json"
+    # A second next before the proposal was played refuses.
+    again = _run("sweeps/hilo.py", "next", out, "--family", "PKK", "--freq", "1.2")
+    assert again.returncode == 2 and "PKK-hilo01" in again.stderr
+
+    assert _session(out / "plan.json", out, resume=True) == 0
+    attempts = (out / "attempts.csv").read_text()
+    assert "trial_04_PKK-hilo01_120_rep1" in attempts and "done" in attempts
+    _write_captures(out, {"PKK-start": -0.1, "PKK-hilo01": -0.2}, seed=2)
+
+    proc = _run("sweeps/hilo.py", "next", out, "--family", "PKK", "--freq", "1.2")
+    assert proc.returncode == 0, proc.stderr
+    state = json.loads((out / "hilo_PKK_120.json").read_text())
+    assert len(state["trials"]) == 1
+    # eq. 5 vs ZA of a planted −20 % vs NE with ZA 5 % above NE: 0.8/1.05 − 1.
+    assert state["trials"][0]["cost"] == pytest.approx(0.8 / 1.05 - 1, abs=0.01)
+    assert state["pending"]["profile"] == "PKK-hilo02"
+
+    best = _run("sweeps/hilo.py", "best", out)
+    assert best.returncode == 0, best.stderr
+    line = json.loads(best.stdout.splitlines()[0])
+    assert line["trials"] == 1 and set(line["params"]) == {"V1", "V2", "S", "W"}
+    assert (out / "hilo_PKK_120.png").stat().st_size > 0
+
+    (out / "hilo_PKK_120.json").write_text("{corrupt")
+    bad = _run("sweeps/hilo.py", "next", out, "--family", "PKK", "--freq", "1.2")
+    assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1
