@@ -5,7 +5,12 @@ calibration that makes the unassisted swing keep the metronome's timing.
 Imports `jaxswing.models`, `jaxswing.nlp` and `jaxswing.runtime`.
 """
 
-from ._calibration import FEASIBILITY, CalibrationReport, calibrate
+from ._calibration import (
+    FEASIBILITY,
+    CalibrationReport,
+    calibrate,
+    log_gain_levenberg_marquardt,
+)
 from ._costs import COSTS, REGULARISATION, SMOOTHING, exact_costs
 from ._eq3 import (
     DEFAULT_W,
@@ -50,6 +55,7 @@ __all__ = [
     "eq3_cost",
     "eq3_terms",
     "exact_costs",
+    "log_gain_levenberg_marquardt",
     "pendulum_problem",
     "solve_eq3",
     "solve_pendulum",

@@ -93,35 +93,33 @@ def _calibration_residuals(log_gains, model, substeps):
     return jnp.concatenate([jnp.stack(terms), prior])
 
 
-def _levenberg_marquardt(model, substeps, iterations, warm_start=False):
-    """Minimise ½‖r(z)‖² over log gains z: Levenberg–Marquardt with the exact Jacobian.
+def log_gain_levenberg_marquardt(residuals, start, iterations: int, max_log_step: float = 1.0):
+    """Minimise ½‖r(z)‖² over the 3 log PID gains z: Levenberg–Marquardt with the exact Jacobian.
 
     The Jacobian of the residuals with respect to the 3 log gains is forward-mode AD through
     the rollout (3 tangents: cheaper than reverse mode here). Each iteration evaluates r and
     its Jacobian once, at the trial point, and keeps it only if the cost fell (else it raises
     the damping): one traced rollout in the loop, which keeps the compile short. Fixed
-    iteration count (vmap-friendly). With `warm_start`, it starts from the model's own gains
-    (a perturbed subject near a calibrated nominal one) instead of `GAIN_START`.
+    iteration count (vmap-friendly). The calibration and a trial's adaptation both use it.
+
+    **Arguments:**
+    - `residuals`: z ↦ r (a 1-D array of fixed length).
+    - `start`: the start log gains (3,).
+    - `iterations`: iterations after evaluating the start (static).
+    - `max_log_step`: the largest change of any log gain in one step.
 
     **Returns:** `(log_gains, cost, gradient_max)`.
     """
 
-    def residuals(z):
-        r = _calibration_residuals(z, model, substeps)
+    def with_aux(z):
+        r = residuals(z)
         return r, r
 
-    w = model.controller.reference_tracking
-    start = w * jnp.log(jnp.asarray(GAIN_START["tracking"])) + (1.0 - w) * jnp.log(
-        jnp.asarray(GAIN_START["setpoint"])
-    )
-    if warm_start:
-        c = model.controller
-        start = jnp.log(jnp.stack([c.kp, c.ki, c.kd]))
-    n_res = jax.eval_shape(residuals, start)[0].shape[0]
+    n_res = jax.eval_shape(residuals, start).shape[0]
 
     def step(carry, _):
         z, r, jac, damping, trial = carry
-        jac_trial, r_trial = jax.jacfwd(residuals, has_aux=True)(trial)
+        jac_trial, r_trial = jax.jacfwd(with_aux, has_aux=True)(trial)
         better = jnp.sum(r_trial**2) < jnp.sum(r**2)
         z, r, jac = jax.tree.map(
             lambda new, old: jnp.where(better, new, old), (trial, r_trial, jac_trial), (z, r, jac)
@@ -130,13 +128,32 @@ def _levenberg_marquardt(model, substeps, iterations, warm_start=False):
         hess = jac.T @ jac
         scaled = hess + damping * (jnp.diag(jnp.diag(hess)) + 1e-6 * jnp.eye(3))
         dz = -jnp.linalg.solve(scaled, jac.T @ r)
-        dz = dz * jnp.minimum(1.0, 1.0 / jnp.max(jnp.abs(dz)))  # at most ×e per gain a step
+        dz = dz * jnp.minimum(1.0, max_log_step / jnp.max(jnp.abs(dz)))
         return (z, r, jac, damping, z + dz), None
 
     # The first iteration evaluates the start point and always keeps it (its "old" cost is ∞).
     init = (start, jnp.full(n_res, jnp.inf), jnp.zeros((n_res, 3)), jnp.asarray(1e-2), start)
     (z, r, jac, _, _), _ = jax.lax.scan(step, init, None, iterations + 1)
     return z, 0.5 * jnp.sum(r**2), jnp.max(jnp.abs(jac.T @ r))
+
+
+def _levenberg_marquardt(model, substeps, iterations, warm_start=False):
+    """The calibration's Levenberg–Marquardt ([`log_gain_levenberg_marquardt`][], at most ×e per
+    gain a step) from `GAIN_START`, or with `warm_start` from the model's own gains (a perturbed
+    subject near a calibrated nominal one).
+
+    **Returns:** `(log_gains, cost, gradient_max)`.
+    """
+    w = model.controller.reference_tracking
+    start = w * jnp.log(jnp.asarray(GAIN_START["tracking"])) + (1.0 - w) * jnp.log(
+        jnp.asarray(GAIN_START["setpoint"])
+    )
+    if warm_start:
+        c = model.controller
+        start = jnp.log(jnp.stack([c.kp, c.ki, c.kd]))
+    return log_gain_levenberg_marquardt(
+        lambda z: _calibration_residuals(z, model, substeps), start, iterations
+    )
 
 
 class CalibrationReport(NamedTuple):

@@ -43,6 +43,7 @@ from ..models import (
     leg_vector_field,
     minimum_jerk_reference,
 )
+from ..problems import log_gain_levenberg_marquardt
 from ._rig_law import RigLaw, RigState, rig_step
 
 TRIAL_SUBSTEPS = 4
@@ -220,34 +221,16 @@ def adapt_gains(model, device, table, law, continuous, n_ticks: int, iterations:
         )
         _, trace, _ = _run(m, device, table, law, continuous, n_ticks)
         dth, om = _beat_misfit(trace, m, law, continuous, n_ticks)
-        r = jnp.concatenate(
+        return jnp.concatenate(
             [dth / s["theta_rad"], om / s["omega_rad_s"], (z - start) / s["log_gain"]]
         )
-        return r, r
 
-    n_res = 2 * (2 * N_CYCLES) + 3
-
-    def step(carry, _):
-        z, r, jac, damping, trial = carry
-        jac_trial, r_trial = jax.jacfwd(residuals, has_aux=True)(trial)
-        better = jnp.sum(r_trial**2) < jnp.sum(r**2)
-        z, r, jac = jax.tree.map(
-            lambda new, old: jnp.where(better, new, old), (trial, r_trial, jac_trial), (z, r, jac)
-        )
-        damping = jnp.where(better, damping / 3.0, damping * 4.0)
-        hess = jac.T @ jac
-        scaled = hess + damping * (jnp.diag(jnp.diag(hess)) + 1e-6 * jnp.eye(3))
-        dz = -jnp.linalg.solve(scaled, jac.T @ r)
-        dz = dz * jnp.minimum(1.0, 0.5 / jnp.max(jnp.abs(dz)))
-        return (z, r, jac, damping, z + dz), None
-
-    init = (start, jnp.full(n_res, jnp.inf), jnp.zeros((n_res, 3)), jnp.asarray(1e-2), start)
-    (z, r, _, _, _), _ = jax.lax.scan(step, init, None, iterations + 1)
+    z, cost, _ = log_gain_levenberg_marquardt(residuals, start, iterations, max_log_step=0.5)
     g = jnp.exp(z)
     adapted = dataclasses.replace(
         model, controller=dataclasses.replace(c, kp=g[0], ki=g[1], kd=g[2])
     )
-    return adapted, 0.5 * jnp.sum(r**2)
+    return adapted, cost
 
 
 # 26 rows per device and block: a trial stage's frequency at a time (its NE, ZA and assisted
