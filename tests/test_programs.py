@@ -28,7 +28,10 @@ FN = _fresh()
 
 def _block(n=3, mass=7.0):
     return LegParams(
-        mass_kg=np.full(n, mass), length_m=np.linspace(0.8, 1.0, n), g_m_s2=np.full(n, 9.81)
+        mass_kg=np.full(n, mass),
+        length_m=np.linspace(0.8, 1.0, n),
+        g_m_s2=np.full(n, 9.81),
+        gyration_ratio=np.ones(n),  # every leaf batched: the block is vmapped over all of them
     )
 
 
