@@ -10,6 +10,7 @@ import json
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 from hardware_bridge.profile import EXAMPLES_DIR
@@ -38,6 +39,24 @@ def run_bridge(*args, timeout=60, **kwargs) -> subprocess.CompletedProcess:
         env=env,
         **kwargs,
     )
+
+
+def signal_mid_run(cmd, log, sig, rows: int, wait_s: float, cwd) -> tuple[int, str]:
+    """Start `cmd` (a bridge run logging to `log`), send it `sig` once the log has `rows`
+    cycles (or after `wait_s`), and return its exit status and stderr."""
+    proc = subprocess.Popen(cmd, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + wait_s
+        while time.monotonic() < deadline:
+            if log.exists() and len(log.read_text().splitlines()) > rows:
+                break
+            time.sleep(0.05)
+        proc.send_signal(sig)
+        _, err = proc.communicate(timeout=15)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    return proc.returncode, err
 
 
 def read_log(path) -> list[dict]:

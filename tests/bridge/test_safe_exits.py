@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 import pytest
-from bridge_helpers import DISMM, REPO, bridge_cmd, read_log, run_bridge
+from bridge_helpers import DISMM, REPO, bridge_cmd, read_log, run_bridge, signal_mid_run
 from test_sim_runs import SIMULATED, check_shutdown
 
 from hardware_bridge.cli import main
@@ -45,25 +45,10 @@ def sim_run(tmp_path, *args, duration="1.0"):
 def test_trip_signals_to_a_real_process_end_at_zero_torque(sig, tmp_path):
     log, rep = tmp_path / "log.csv", tmp_path / "sim.json"
     args = ("run", DISMM, "--sim", "--duration", "600", "--log", log, "--sim-report", rep)
-    proc = subprocess.Popen(
-        bridge_cmd(*args, *SIMULATED, "--ramp-s", "0"),
-        cwd=REPO,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
+    status, err = signal_mid_run(
+        bridge_cmd(*args, *SIMULATED, "--ramp-s", "0"), log, sig, 300, 20, REPO
     )
-    try:
-        deadline = time.monotonic() + 20
-        while time.monotonic() < deadline:
-            if log.exists() and len(log.read_text().splitlines()) > 300:
-                break
-            time.sleep(0.05)
-        proc.send_signal(sig)
-        _, err = proc.communicate(timeout=15)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    assert proc.returncode == 3, err
+    assert status == 3, err
     assert f"SAFETY TRIP: signal: {sig.name}" in err
     rows = read_log(log)
     assert rows[-1]["fault"].startswith(f"signal: {sig.name}")

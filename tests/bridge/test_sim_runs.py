@@ -6,11 +6,10 @@ import json
 import signal
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
-from bridge_helpers import DISMM, REPO, bridge_cmd, read_log, run_bridge
+from bridge_helpers import DISMM, REPO, bridge_cmd, read_log, run_bridge, signal_mid_run
 
 from hardware_bridge import ak70
 from hardware_bridge.log import COLUMNS, LEGACY_HEADER
@@ -149,25 +148,8 @@ def test_signal_mid_run_stops_cleanly(sig, tmp_path):
     log, rep = tmp_path / "log.csv", tmp_path / "sim.json"
     # 10 simulated minutes: the signal comes long before the end
     args = ("run", DISMM, "--sim", "--duration", "600", "--log", log, "--sim-report", rep)
-    proc = subprocess.Popen(
-        bridge_cmd(*args, *SIMULATED),
-        cwd=REPO,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    try:
-        deadline = time.monotonic() + 15
-        while time.monotonic() < deadline:
-            if log.exists() and len(log.read_text().splitlines()) > 250:
-                break
-            time.sleep(0.05)
-        proc.send_signal(sig)
-        _, err = proc.communicate(timeout=15)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    assert proc.returncode == 0, err
+    status, err = signal_mid_run(bridge_cmd(*args, *SIMULATED), log, sig, 250, 15, REPO)
+    assert status == 0, err
     assert f"stopped by {sig.name}" in err
     lines = log.read_text().splitlines()
     assert lines[0].startswith(
