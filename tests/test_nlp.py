@@ -92,6 +92,80 @@ def test_few_global_parameters_take_the_projected_hessian():
     np.testing.assert_array_equal(hb, hb.T)
 
 
+def _damped_pendulum_ensemble():
+    """Three damped, driven pendulums (their damping the member parameters) sharing the
+    stiffness and drive z[:2]: the objective is the mean of theirs plus a term of z alone, an
+    equality on their mean end angle, a row on their mean end velocity, and one row per member
+    z[2] + 0.05 − f_i (a CVaR-like epigraph), affine in the members' outputs as
+    `EnsembleProblem` requires."""
+
+    def vector_field(t, x, v, s, p):
+        return jnp.stack([x[1], -v[0] * jnp.sin(x[0]) - p * x[1] + v[1] * jnp.cos(t + s)])
+
+    def outputs(z, states, p):
+        final = states[-1, -1]
+        f = jnp.mean((states[..., 0] - 0.2) ** 2) + 0.01 * z @ z
+        return f, final[:1] - 0.3, final[1:] + 1.0
+
+    member = nlp.ShootingProblem(
+        vector_field=vector_field,
+        interval_length=lambda p: 0.1,
+        substeps=5,
+        initial_state=lambda p: jnp.array([0.5, 0.0]),
+        interval_inputs=lambda z, p: jnp.broadcast_to(z, (6, 2)),
+        outputs=outputs,
+    )
+
+    def combine(z, y, params):
+        f = jnp.mean(y[:, 0]) + 0.1 * jnp.sum(jnp.sin(z) ** 2)
+        h = jnp.concatenate([jnp.mean(y[:, 2:3], axis=0), z[2] + 0.05 - y[:, 0]])
+        return f, jnp.mean(y[:, 1:2], axis=0), h
+
+    return nlp_problem.EnsembleProblem(
+        member=member,
+        members=lambda params: params,
+        member_decision=lambda z, params: z[:2],
+        combine=combine,
+    )
+
+
+def test_ensemble_derivatives_equal_the_black_box():
+    ensemble = _damped_pendulum_ensemble()
+    z, p = jnp.array([1.3, -0.4, 0.2]), jnp.array([0.2, 3.0, 8.0])
+    m = 1 + sum(x.shape[0] for x in ensemble(z, p)[1:])
+    weights = jnp.concatenate([jnp.ones(1), jnp.linspace(-1.5, 2.0, m - 1)])
+
+    @jax.jit
+    def both(z, p, weights):
+        a = _derivatives._BlackBox(ensemble, p)
+        b = _derivatives._Ensemble(ensemble, p, z)
+        va, ja, _, _ = a.derivatives(z, None)
+        vb, jb, _, cache = b.derivatives(z, b.values(z)[1])
+        return (va, ja, a.hessian(z, weights, None)), (vb, jb, b.hessian(z, weights, cache))
+
+    (va, ja, ha), (vb, jb, hb) = both(z, p, weights)
+    assert _relative(va, vb) < 1e-13
+    assert _relative(ja, jb) < 1e-12
+    assert _relative(ha, hb) < 1e-11
+    # The members' parameters matter (else the test could not tell the members apart).
+    y = np.asarray(ensemble.member_outputs(z, p))
+    assert np.ptp(y[:, 0]) > 1e-2 * np.max(np.abs(y[:, 0])), y
+
+
+def test_ensemble_solve_equals_black_box_solve():
+    ensemble = _damped_pendulum_ensemble()
+    z0, p = jnp.array([1.0, 0.5, 0.0]), jnp.array([0.2, 3.0, 8.0])
+    a = jax.jit(lambda z, p: nlp.solve(lambda z, p: ensemble(z, p), z, p))(z0, p)
+    b = jax.jit(lambda z, p: nlp.solve(ensemble, z, p))(z0, p)
+    assert bool(a.converged) and bool(b.converged)
+    assert int(a.iterations) == int(b.iterations)
+    # One member's epigraph row is active at the solution: the members are not interchangeable.
+    assert np.sum(np.asarray(b.ineq_multipliers) > 1e-3) == 1
+    np.testing.assert_allclose(b.z, a.z, rtol=1e-9, atol=1e-10)
+    with pytest.raises(TypeError, match="ShootingProblem"):
+        nlp_problem.EnsembleProblem(ensemble, lambda p: p, lambda z, p: z, lambda z, y, p: y)
+
+
 def test_shooting_solve_equals_black_box_solve():
     config = DiscreteConfig(substeps=10)
     problems = stack_problems(
@@ -386,4 +460,6 @@ def test_unrolled_rk4_steps_give_the_same_solution():
     b = jax.jit(lambda z: nlp.solve(unrolled, z, p, ineq_active=active))(z0)
     assert bool(a.converged) and bool(b.converged)
     assert int(a.iterations) == int(b.iterations)
+    # One member's epigraph row is active at the solution: the members are not interchangeable.
+    assert np.sum(np.asarray(b.ineq_multipliers) > 1e-3) == 1
     np.testing.assert_allclose(b.z, a.z, rtol=0, atol=1e-10)

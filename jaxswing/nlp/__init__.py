@@ -8,6 +8,7 @@ colouring), `_linalg` (the KKT solves, inertia correction, eigenvalue bound).
 Imports `jaxswing.models` (the RK4 scheme it differentiates) and nothing else of jaxswing.
 """
 
+from ._problem import EnsembleProblem as EnsembleProblem
 from ._problem import ShootingProblem as ShootingProblem
 from ._solver import NLPResult as NLPResult
 from ._solver import SolverOptions as SolverOptions
@@ -17,6 +18,7 @@ from ._solver import solve as solve
 from ._solver import solve_batch as solve_batch
 
 __all__ = [
+    "EnsembleProblem",
     "NLPResult",
     "ShootingProblem",
     "SolverOptions",

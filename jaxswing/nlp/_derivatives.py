@@ -1,7 +1,8 @@
 """Exact first and second derivatives of a problem: plain AD of a black box (`_BlackBox`), or
 the structured shooting derivatives of a [`ShootingProblem`][] (`_Shooting`): the interval
 Jacobians chained through the RK4 stages, the discrete first- and second-order adjoint, and
-the curvature colouring of the vector field (`curvature_colouring`)."""
+the curvature colouring of the vector field (`curvature_colouring`); and those of an
+[`EnsembleProblem`][] (`_Ensemble`): its members' shooting derivatives, `vmap`ped."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..models import RK4_A, RK4_B, rk4_stages
-from ._problem import ShootingProblem, _at_grid_points
+from ._problem import EnsembleProblem, ShootingProblem, _at_grid_points
 
 
 class _BlackBox:
@@ -307,6 +308,64 @@ class _Shooting:
         else:
             h_dyn = jnp.einsum("kbn,kbc,kcm->nm", sens, curvature, sens)
         return h_out + 0.5 * (h_dyn + h_dyn.T)
+
+
+class _Ensemble:
+    """Exact derivatives of an `EnsembleProblem` from its members' `_Shooting` derivatives.
+
+    With y_i(z_m) the members' outputs, z_m = P z and fch = b(z) + A y: the Jacobian is
+    ∂b/∂z + Σ_i A_i (∂y_i/∂z_m) P, and for Lagrangian weights w the Hessian is
+    ∇²(w·b) + Pᵀ [Σ_i ∇²(a_i · y_i)] P with a = Aᵀw, each member's term the
+    shooting Hessian of one trajectory (`_Shooting.hessian`)."""
+
+    def __init__(self, problem: EnsembleProblem, params, z0):
+        self.p, self.params = problem, params
+        self.member_params = problem.members(params)
+        self.zm0 = problem.member_decision(z0, params)
+        # member_decision is linear: its Jacobian P (n_m, n) is a constant.
+        self.pz = jax.jacfwd(lambda z: problem.member_decision(z, params))(z0)
+
+    def _member(self, member_params):
+        return _Shooting(self.p.member, member_params, self.zm0)
+
+    def _zm(self, z):
+        return self.p.member_decision(z, self.params)
+
+    def _combine(self, z, y):
+        f, c, h = self.p.combine(z, y, self.params)
+        return jnp.concatenate([f[None], c, h])
+
+    def values(self, z):
+        zm = self._zm(z)
+        y, states = jax.vmap(lambda mp: self._member(mp).values(zm))(self.member_params)
+        return self._combine(z, y), states
+
+    def derivatives(self, z, states):
+        zm = self._zm(z)
+        if states is None:
+            states = jax.vmap(lambda mp: self.p.member.rollout(zm, mp))(self.member_params)
+
+        def one(mp, st):
+            values, jac, _, cache = self._member(mp).derivatives(zm, st)
+            return values, jac, cache
+
+        y, jac_y, caches = jax.vmap(one)(self.member_params, states)  # jac_y (S, m_y, n_m)
+        values, lin = jax.linearize(self._combine, z, y)
+        n = z.shape[0]
+        y_z = jnp.einsum("sma,an->nsm", jac_y, self.pz)
+        jac = jax.vmap(lin)(jnp.eye(n, dtype=z.dtype), y_z).T
+        return values, jac, (), (y, caches)
+
+    def hessian(self, z, weights, cache):
+        y, caches = cache
+        _, combine_vjp = jax.vjp(lambda y: self._combine(z, y), y)
+        (a,) = combine_vjp(weights)  # each member's share of the multipliers, (S, m_y)
+        h_b = jax.hessian(lambda z: weights @ self._combine(z, y))(z)
+        zm = self._zm(z)
+        h_members = jax.vmap(lambda mp, a_i, c: self._member(mp).hessian(zm, a_i, c))(
+            self.member_params, a, caches
+        )
+        return h_b + self.pz.T @ jnp.sum(h_members, axis=0) @ self.pz
 
 
 def curvature_colouring(pairs, m):

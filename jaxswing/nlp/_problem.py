@@ -1,5 +1,6 @@
 """The description of a problem the solver exploits: a [`ShootingProblem`][] (a trajectory
-that is a chain of knot intervals) and the factored Jacobian of its path rows (`_Rows`)."""
+that is a chain of knot intervals), an [`EnsembleProblem`][] (several such trajectories that
+share the decision vector) and the factored Jacobian of its path rows (`_Rows`)."""
 
 from __future__ import annotations
 
@@ -164,6 +165,52 @@ class ShootingProblem:
 
     def __call__(self, z, params):
         return self.problem_on(z, self.rollout(z, params), params)
+
+
+@dataclasses.dataclass(frozen=True)
+class EnsembleProblem:
+    """A problem over S trajectories that share one decision vector: S members, each the same
+    [`ShootingProblem`][] with its own parameters, and their outputs combined.
+
+    With z_m = `member_decision(z, params)` (**linear** in z; e.g. the entries of z the
+    trajectories depend on), y_i = (f_i, c_i, h_i) of member i's problem at z_m under
+    `members(params)[i]` (a pytree with a leading axis S), stacked as y (S, 1 + m_eq + m_in),
+    the problem is `(f, c, h) = combine(z, y, params)`, which must be **affine in y with
+    coefficients that do not depend on z**: combine(z, y) = b(z) + A·y (a mean of the members'
+    objectives, a mean of their end angles, one row per member u_i − y_i[0]). That is what makes
+    the Hessian of the Lagrangian a sum of the members' own Hessians, each weighted by its share
+    of the multipliers (Aᵀ weights), plus b's: the solver takes the members' derivatives with
+    the shooting machinery of one trajectory, `vmap`ped over the members, instead of a
+    black-box Hessian through S rollouts. The members may not have path constraints. Calling the
+    instance, `problem(z, params)`, is the black box (test a `combine` against it).
+
+    A sample-average problem (the mean of a cost over a fixed set of subjects) is the example:
+    each subject a member, its trajectory its own shooting chain, the profile shared.
+    """
+
+    member: ShootingProblem
+    members: Callable
+    member_decision: Callable
+    combine: Callable
+
+    def __post_init__(self):
+        if not isinstance(self.member, ShootingProblem):
+            raise TypeError("EnsembleProblem.member must be a ShootingProblem")
+        if self.member.path_constraints is not None:
+            raise ValueError("EnsembleProblem: members with path constraints are not supported")
+
+    def member_outputs(self, z, params):
+        """y (S, 1 + m_eq + m_in): every member's (f, c, h) at z."""
+        zm = self.member_decision(z, params)
+
+        def one(member_params):
+            f, c, h = self.member(zm, member_params)
+            return jnp.concatenate([f[None], c, h])
+
+        return jax.vmap(one)(self.members(params))
+
+    def __call__(self, z, params):
+        return self.combine(z, self.member_outputs(z, params), params)
 
 
 def _at_grid_points(fn, states, v):

@@ -70,9 +70,9 @@ import jax
 import jax.numpy as jnp
 
 from .._float64 import require_float64
-from ._derivatives import _BlackBox, _Shooting
+from ._derivatives import _BlackBox, _Ensemble, _Shooting
 from ._linalg import _inertia_shift, kkt_solve, least_norm_correction
-from ._problem import ShootingProblem, _Rows
+from ._problem import EnsembleProblem, ShootingProblem, _Rows
 
 
 @dataclasses.dataclass(frozen=True)
@@ -212,7 +212,8 @@ def solve(
     - `problem`: a JAX function of `(z, params)` returning the scalar objective, the (m_eq,)
       equality residuals and the (m_in,) inequality values (m_in may be 0). One function,
       so that one forward pass (one trajectory rollout) serves all three. A
-      [`ShootingProblem`][] gets structured (much cheaper, equal) derivatives.
+      [`ShootingProblem`][] gets structured (much cheaper, equal) derivatives, and so does an
+      [`EnsembleProblem`][] (its members', `vmap`ped).
     - `z0`: start point, (n,). It need not be feasible.
     - `params`: any pytree; `vmap` over it (and `z0`) to solve a batch.
     - `options`: tolerances and limits.
@@ -240,11 +241,12 @@ def _machine(problem, params, z0, options, ineq_active):
     (its `NLPResult`). Here `z0` only gives z's shape."""
     o = options
     n = z0.shape[0]
-    ev = (
-        _Shooting(problem, params, z0)
-        if isinstance(problem, ShootingProblem)
-        else _BlackBox(problem, params)
-    )
+    if isinstance(problem, ShootingProblem):
+        ev = _Shooting(problem, params, z0)
+    elif isinstance(problem, EnsembleProblem):
+        ev = _Ensemble(problem, params, z0)
+    else:
+        ev = _BlackBox(problem, params)
     _, c0, h0 = jax.eval_shape(lambda z: problem(z, params), z0)
     m_eq, m_in = c0.shape[0], h0.shape[0]
     active = jnp.ones(m_in, bool) if ineq_active is None else jnp.asarray(ineq_active, bool)
