@@ -1,6 +1,6 @@
 """Robust profiles (`profiles._robust`): the CVaR objective, gradients through a batch of
-subjects, the paired comparison of held-out figures. docs/robust.md says what is not yet
-shown (Adam and the sample-average solve agreeing; zero spread giving the nominal design)."""
+subjects, zero spread giving the nominal design, Adam and the sample-average solve agreeing,
+the paired comparison of held-out figures."""
 
 from pathlib import Path
 
@@ -13,7 +13,8 @@ from jaxswing.models import DEFAULT_SUBSTEPS
 from jaxswing.problems import DEFAULT_W, calibrate
 from jaxswing.profiles import _robust as rb
 from jaxswing.profiles._families import params_from_dict
-from jaxswing.profiles._reoptimise import onehot
+from jaxswing.profiles._reoptimise import onehot, reoptimise
+from jaxswing.profiles._validate import population_rms_bio_torque
 
 ROOT = Path(__file__).resolve().parents[1]
 # The nominal solve's grid: on a 10-step grid the stiff bumper contact makes a subject's loss
@@ -44,15 +45,15 @@ def test_cvar_objective_is_the_mean_of_the_worst_tail():
 
 
 def test_gradients_through_the_subject_batch_agree_with_finite_differences(model):
-    subjects, scales = rb.design_subjects(model, 3, seed=11)
+    subjects, scales = rb.design_subjects(model, 1.1, 3, seed=11)
     f = "pkk"
     pw = 0.0
-    u0 = jnp.asarray(np.r_[np.asarray(rb.to_unconstrained(f, params_from_dict(f, START))), 0, 0, 0])
+    u0 = jnp.asarray(rb._adam_start(f, params_from_dict(f, START), pw))
     t0 = 0.95
 
     def objective(x, objective):
         u, t = x[:-1], x[-1]
-        params = rb._unconstrained_params(u, pw)
+        params = rb._adam_params(u, pw)
         losses, _ = rb.subject_losses(
             params, jnp.asarray(onehot(f)), subjects, scales, DEFAULT_W, SUBSTEPS
         )
@@ -83,3 +84,77 @@ def test_paired_comparison_finds_a_planted_tail_gain():
     assert c["pr_cvar90_diff_ci95"][1] < 0 and c["p_value"] < 1e-6
     same = rb.paired_comparison(nominal, nominal)
     assert same["p_value"] == 1.0 and same["pr_cvar90_diff"] == 0.0
+
+
+@pytest.fixture(scope="module")
+def nominal(model):
+    """The nominal re-optimisation of a PKK profile on the calibrated subject at 1.1 NF."""
+    from jaxswing.problems import unassisted_scale
+
+    scale = float(np.asarray(unassisted_scale(jax.tree.map(lambda x: x[None], model)))[0])
+    (r,) = reoptimise(
+        [model], ["pkk"], [params_from_dict("pkk", START)], [False], DEFAULT_W, [scale]
+    )
+    assert r["converged"]
+    return r
+
+
+def test_zero_spread_gives_the_nominal_design(model, nominal):
+    options = rb.RobustOptions(spread_scale=0.0, saa_subjects=3, steps=40, batch=2)
+    subjects, scales = rb.design_subjects(model, 1.1, 3, seed=3, spread_scale=0.0)
+    # Zero spread: every subject is the nominal one (recalibration leaves its gains alone).
+    for leaf, ref in zip(jax.tree.leaves(subjects), jax.tree.leaves(model)):
+        np.testing.assert_allclose(leaf, np.broadcast_to(ref, leaf.shape), rtol=1e-9, atol=1e-12)
+    # The sample-average problem from the same start is the nominal problem: same design.
+    start = params_from_dict("pkk", START)
+    (saa,) = rb.saa_reoptimise([(subjects, scales)], ["pkk"], [start], [False], DEFAULT_W, options)
+    assert saa["converged"]
+    np.testing.assert_allclose(saa["params_vec"], nominal["params_vec"], rtol=1e-6, atol=1e-6)
+    assert saa["objective"] == pytest.approx(nominal["eq3_cost_smoothed"], rel=1e-9)
+    # Adam from the nominal design stays at it (its gradient there is zero up to the swing
+    # row's multiplier, which the augmented Lagrangian learns).
+    stream = rb.design_subjects(model, 1.1, 80, seed=4, spread_scale=0.0)
+    (adam,) = rb.optax_reoptimise(
+        [stream], ["pkk"], [nominal["params_vec"]], [False], DEFAULT_W, options
+    )
+    vec = np.asarray(adam["params_vec"])
+    everyone = jax.tree.map(lambda x: x[None], model)
+    rms = np.asarray(
+        population_rms_bio_torque(
+            everyone,
+            ["rms", "pkk", "pkk"],
+            [np.zeros(4), nominal["params_vec"], vec],
+            rows_per_device=1,
+        )
+    )[0]
+    pr_nominal, pr_adam = (rms[1:] - rms[0]) / rms[0]
+    assert abs(pr_adam - pr_nominal) < 1e-3
+    np.testing.assert_allclose(vec, nominal["params_vec"], atol=0.05)
+
+
+def test_adam_and_the_sample_average_solve_agree(model, nominal):
+    """Both solvers on the same four subjects (Adam's every minibatch is the whole set, so that
+    both minimise the same function): the same design, to 0.5 pp of held-out expected PR."""
+    n = 4
+    options = rb.RobustOptions(saa_subjects=n, steps=150, batch=n)
+    fixed, held = rb.design_populations([(model, 1.1, n, 21), (model, 1.1, 60, 22)])
+    tiled = jax.tree.map(lambda x: jnp.concatenate([x] * options.steps), fixed)
+    families, pw = ["pkk", "rms"], [False, True]
+    starts = [nominal["params_vec"], np.array([0.0, 2.0, 0.0, 2.0])]
+    saa = rb.saa_reoptimise([fixed] * 2, families, starts, pw, DEFAULT_W, options)
+    adam = rb.optax_reoptimise([tiled] * 2, families, starts, pw, DEFAULT_W, options)
+    assert all(r["converged"] for r in saa)
+    vecs = [r["params_vec"] for r in adam + saa]
+    rms = np.asarray(
+        population_rms_bio_torque(held[0], ["rms"] + families * 2, [np.zeros(4), *vecs])
+    )
+    pr = (rms[:, 1:] - rms[:, :1]) / rms[:, :1]
+    for i in range(2):
+        gap_pp = 100 * (pr[:, i].mean() - pr[:, 2 + i].mean())
+        assert abs(gap_pp) <= 0.5, (families[i], gap_pp)
+    # The same objective on the fixed set, to the solvers' accuracy.
+    for a, s, f, p in zip(adam, saa, families, pw):
+        losses_a, _ = rb.subject_losses(
+            rb._all_free(f, a["params_vec"]), jnp.asarray(onehot(f)), *fixed, DEFAULT_W
+        )
+        assert float(jnp.mean(losses_a)) == pytest.approx(s["objective"], rel=2e-3)

@@ -38,11 +38,17 @@ from ._fit import (
 from ._reoptimise import SMOOTHING_DEG, reoptimise
 from ._rig_law import RigLaw, RigState, profile_table, rig_law, rig_step, table_torque
 from ._robust import (
+    HELD_OUT_SEED,
+    SAA_SEED,
+    TRAIN_SEED,
     RobustOptions,
     cvar,
+    design_populations,
+    design_spreads,
     design_subjects,
     optax_reoptimise,
     paired_comparison,
+    pr_figures,
     risk,
     saa_reoptimise,
     subject_losses,
@@ -67,10 +73,13 @@ from ._validate import (
 
 __all__ = [
     "FAMILIES",
+    "HELD_OUT_SEED",
     "N_CYCLES",
     "N_SUBJECTS",
     "PROFILE_NAMES",
+    "SAA_SEED",
     "SMOOTHING_DEG",
+    "TRAIN_SEED",
     "FamilyBounds",
     "FitOptions",
     "FitResult",
@@ -81,6 +90,8 @@ __all__ = [
     "batch_trial",
     "cvar",
     "default_limits",
+    "design_populations",
+    "design_spreads",
     "design_subjects",
     "export_profile",
     "family_torque",
@@ -98,6 +109,7 @@ __all__ = [
     "perturbed_subjects",
     "population_rms_bio_torque",
     "population_summary",
+    "pr_figures",
     "profile_document",
     "profile_filename",
     "profile_name",

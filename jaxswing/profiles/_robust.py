@@ -12,10 +12,12 @@ weighs every subject alike, as PR does), and the design minimises either its mea
 (`"mean"`) or its CVaR at α = 0.9 (`"cvar90"`, Rockafellar–Uryasev: over (p, t),
 t + E[(L − t)₊]/(1 − α), whose minimum over t is the mean of the worst tenth of L).
 
-**Distribution.** `perturbed_subjects` (the validation's population: leg mass, RF and BF
-strength, PID gains, start angle) with every spread multiplied by `spread_scale` (default
-`SPREAD_SCALE` = 2: the model knows a person less well than the validation's spreads say).
-Seeds: subject streams are drawn with `numpy.random.default_rng(seed)` inside
+**Distribution.** The validation's population ([`design_populations`][]):
+`perturbed_subjects` (leg mass, RF and BF strength, PID gains, start angle, the rear stop
+following the start) with every spread multiplied by `spread_scale` (default `SPREAD_SCALE` = 2:
+the model knows a person less well than the validation's spreads say), each subject then
+recalibrated to the metronome (its own PID gains, `recalibrated_subjects`), those who cannot
+meet the timing dropped as in the validation. Seeds: subject streams are drawn with `numpy.random.default_rng(seed)` inside
 `perturbed_subjects`, seed = `TRAIN_SEED` + frequency index for the stochastic gradient's
 stream, `SAA_SEED` + index for the sample-average set and `HELD_OUT_SEED` + index for the
 held-out judges; the three never overlap, and every family at one frequency sees the same
@@ -23,20 +25,24 @@ subjects (common random numbers).
 
 **Two solvers that check each other.**
 
-- [`optax_reoptimise`][]: Adam (optax) with a warm-up + cosine schedule on the unconstrained
-  parameters of `_families.from_unconstrained` (bounds and positive work hold for every
-  iterate), each step on a fresh minibatch of subjects (a slice of a pre-drawn stream, never
-  reused), `vmap`ped over them; the CVaR's t is one more variable.
+- [`optax_reoptimise`][]: Adam (optax) with a warm-up + cosine schedule, the torques projected
+  onto their bounds (positive work: τ ≥ 0) after every step and the locations in the softmax
+  coordinates of `_families.from_unconstrained` (every iterate feasible), each step on a fresh minibatch of subjects (a slice of a pre-drawn stream, never
+  reused), `vmap`ped over them; the CVaR's t is one more variable. The swing row (below) is
+  kept by an augmented Lagrangian with a stochastic multiplier update (`adam_program`).
 - [`saa_reoptimise`][]: the sample-average problem on a fixed set of subjects, solved by the
   project's interior-point method (`nlp.solve_batch`) with the nominal problem's bound rows
   and swing row (the mean end angle ≥ θT − `SWING_MARGIN_DEG`: with one subject, or zero
-  spread, it is the nominal problem). `nlp.ShootingProblem` describes one trajectory; a sum
-  over subjects is S trajectories, so the SAA is a black-box problem over the `vmap`ped
-  rollouts (exact derivatives by `jax.jacfwd`/`jax.hessian` with 6 tangents, n = 6 for the
-  mean; for CVaR the epigraph form adds t and one u_i ≥ max(L_i − t, 0) per subject).
+  spread, it is the nominal problem). It is an `nlp.EnsembleProblem`: every subject the
+  nominal re-optimisation's shooting problem on that subject, the profile shared, so the
+  solver takes each subject's exact derivatives with the nominal solve's shooting machinery
+  (`vmap`ped over subjects) instead of a black-box Hessian through all the rollouts. For CVaR
+  the epigraph form adds t and one u_i ≥ max(L_i − t, 0) per subject.
 
-Both minimise the exact same per-subject loss, with the profile's kinks rounded over
-`SMOOTHING_DEG` as in the nominal solve (the exported profile is the exact one).
+Both minimise the exact same per-subject loss under the same swing row and bounds, with the
+profile's kinks rounded over `SMOOTHING_DEG` as in the nominal solve (the exported profile is
+the exact one). The swing row matters: at 0.8 NF the nominal general-work optima end on it
+(θ(T) = θT − 1°), and an Adam run without it moved off that row to a different design.
 """
 
 from __future__ import annotations
@@ -54,18 +60,26 @@ from .. import nlp, runtime
 from .._float64 import require_float64
 from .._pytree import pytree_dataclass
 from ..models import DEFAULT_SUBSTEPS, MuscleLeg
-from ._families import FAMILIES, from_unconstrained, n_free, params_to_dict, to_unconstrained
+from ._families import (
+    FAMILIES,
+    TORQUE_NAMES,
+    from_unconstrained,
+    n_free,
+    params_to_dict,
+    to_unconstrained,
+)
 from ._reoptimise import (
     BOUNDS,
     N_PAD,
     REOPT_OPTIONS,
     SMOOTHING_DEG,
-    _bound_rows,
+    FamilyProblem,
     _params,
     _unused,
     family_terms,
     onehot,
     padded_start,
+    shooting_problem,
 )
 from ._validate import SPREADS, perturbed_subjects
 
@@ -88,23 +102,35 @@ class RobustOptions:
       the peak, cosine decay to `final_lr_fraction` of it), in unconstrained units (a torque
       τ = M·tanh(z) moves by up to M·lr per step near 0, M = 25 N·m).
     - `saa_subjects`: the sample-average set's size.
+    - `swing_penalty`: ρ of Adam's augmented Lagrangian for the swing row (per rad²).
+    - `average_fraction`: the design is the mean of Adam's iterates over this last share of
+      its steps (Polyak–Ruppert tail averaging: the last iterate carries the last minibatches'
+      noise).
     - `substeps`: RK4 steps per knot (the nominal solve's 40).
     """
 
     objective: str = "mean"
     spread_scale: float = SPREAD_SCALE
-    steps: int = 100
+    steps: int = 200
     batch: int = 8
     learning_rate: float = 0.03
     warmup_steps: int = 10
     final_lr_fraction: float = 0.03
-    saa_subjects: int = 16
+    saa_subjects: int = 64
+    swing_penalty: float = 100.0
+    average_fraction: float = 0.25
     substeps: int = DEFAULT_SUBSTEPS
 
     def __post_init__(self):
         if self.objective not in OBJECTIVES:
             raise ValueError(f"objective {self.objective!r}: choose from {OBJECTIVES}")
-        if self.spread_scale < 0 or self.steps < 1 or self.batch < 1 or self.saa_subjects < 1:
+        if (
+            self.spread_scale < 0
+            or self.steps < 1
+            or self.batch < 1
+            or self.saa_subjects < 1
+            or not 0 < self.average_fraction <= 1
+        ):
             raise ValueError(f"invalid robust options {self}")
 
 
@@ -113,16 +139,56 @@ def design_spreads(spread_scale: float = SPREAD_SCALE) -> dict:
     return {k: spread_scale * v for k, v in SPREADS.items()}
 
 
-def design_subjects(model: MuscleLeg, n: int, seed: int, spread_scale: float = SPREAD_SCALE):
-    """`n` subjects of the design distribution around `model`, and each one's eq. 3 scale.
+# Draws beyond n, so that n subjects remain after those who cannot meet the metronome timing
+# are dropped (at 2× the validation's spreads, 2–3 % of subjects; measured).
+EXTRA_DRAWS = 0.15
 
-    **Returns:** `(subjects, scales)`: a `MuscleLeg` batch (leading axis n) and the (n,)
-    unassisted ∫τ_b² dt of each.
+
+def design_populations(requests, spread_scale: float = SPREAD_SCALE):
+    """Populations of the design distribution, all recalibrated in one batched calibration.
+
+    Each request `(model, freq_factor, n, seed)` draws subjects around the calibrated nominal
+    `model` with `perturbed_subjects` (spreads × `spread_scale`, `numpy.random.default_rng(seed)`),
+    gives each its own PID gains for the metronome at `freq_factor`
+    (`_validate.recalibrated_subjects`, as the validation's population), and keeps the first n
+    whose unassisted swing meets the timing (`EXTRA_DRAWS` more are drawn for those who do
+    not).
+
+    **Returns:** one `(subjects, scales)` per request: a `MuscleLeg` batch (leading axis n) and
+    the (n,) unassisted ∫τ_b² dt of each (eq. 3's per-subject scale).
     """
     from ..problems import unassisted_scale
+    from ._validate import recalibrated_subjects
 
-    subjects = perturbed_subjects(model, n, seed=seed, spreads=design_spreads(spread_scale))
-    return subjects, jnp.asarray(unassisted_scale(subjects))
+    spreads = design_spreads(spread_scale)
+    drawn, ks = [], []
+    for model, k, n, seed in requests:
+        m = n + math.ceil(EXTRA_DRAWS * n) + 4
+        drawn.append(perturbed_subjects(model, m, seed=seed, spreads=spreads))
+        ks.append(np.full(m, float(k)))
+    everyone = jax.tree.map(lambda *xs: jnp.concatenate(xs), *drawn)
+    calibrated, meets, _ = recalibrated_subjects(everyone, np.concatenate(ks))
+    scales_all = np.asarray(unassisted_scale(calibrated))
+    out, start = [], 0
+    for (_, k, n, seed), ki in zip(requests, ks):
+        rows = np.arange(start, start + ki.shape[0])
+        start += ki.shape[0]
+        keep = rows[meets[rows]][:n]
+        if keep.shape[0] < n:
+            raise RuntimeError(
+                f"design population (seed {seed}, {k:g} NF): only {keep.shape[0]} of "
+                f"{rows.shape[0]} drawn subjects meet the metronome timing, {n} wanted"
+            )
+        out.append(
+            (jax.tree.map(lambda x, keep=keep: x[keep], calibrated), jnp.asarray(scales_all[keep]))
+        )
+    return out
+
+
+def design_subjects(model: MuscleLeg, freq_factor, n: int, seed: int, spread_scale=SPREAD_SCALE):
+    """`n` subjects of the design distribution around `model` at `freq_factor`
+    ([`design_populations`][] with one request): `(subjects, scales)`."""
+    return design_populations([(model, freq_factor, n, seed)], spread_scale)[0]
 
 
 # --------------------------------------------------------------------------- the loss
@@ -166,16 +232,49 @@ def cvar(values, alpha: float = ALPHA) -> float:
 # --------------------------------------------------------------------------- optax
 
 
-def _unconstrained_params(u, positive_work):
-    """Every family's parameter vector from one padded unconstrained u (bounds built in)."""
-    return [from_unconstrained(f, u[: n_free(f)], positive_work, BOUNDS) for f in FAMILIES]
+def _adam_params(u, positive_work):
+    """Every family's parameter vector from Adam's padded variables u: the torques themselves,
+    in units of the motor limit M (kept in their box by projection, `_torque_box`), and the
+    locations in the softmax coordinates of `_families.from_unconstrained` (in order and the
+    minimum gap apart at every iterate).
+
+    Torques are not reparametrised (as τ = M·sigmoid(z) for positive work would do): a torque
+    on its bound (0 in a positive-work optimum) would sit at z → −∞, where Adam cannot move it
+    off the bound in any number of steps; projected, it leaves the bound as soon as the
+    gradient says so, as the interior-point solve's does."""
+    out = []
+    for f in FAMILIES:
+        n_t = len(TORQUE_NAMES[f])
+        vec = from_unconstrained(f, u[: n_free(f)], positive_work, BOUNDS)
+        out.append(vec.at[:n_t].set(BOUNDS.max_torque_nm * u[:n_t]))
+    return out
+
+
+def _torque_box(family_onehot, positive_work):
+    """The box of Adam's variables u: torques in [−1, 1] (in [0, 1] for positive work), in
+    units of M; the location coordinates free."""
+    n_t = jnp.sum(family_onehot * jnp.array([len(TORQUE_NAMES[f]) for f in FAMILIES]))
+    torque = jnp.arange(N_PAD) < n_t
+    lower = jnp.where(torque, jnp.where(positive_work > 0.5, 0.0, -1.0), -jnp.inf)
+    return lower, jnp.where(torque, 1.0, jnp.inf)
+
+
+def _adam_start(family, vec, positive_work):
+    """Adam's u (`_adam_params`) for a full parameter vector."""
+    u = np.zeros(N_PAD)
+    n_t = len(TORQUE_NAMES[family])
+    u[: n_free(family)] = np.asarray(
+        to_unconstrained(family, jnp.asarray(vec), positive_work, BOUNDS)
+    )
+    u[:n_t] = np.asarray(vec)[:n_t] / BOUNDS.max_torque_nm
+    return u
 
 
 @pytree_dataclass
 class AdamCell:
     """One family profile to design by Adam: its start, selector, work mode and stream."""
 
-    u0: jax.Array  # (N_PAD,) unconstrained start
+    u0: jax.Array  # (N_PAD,) start (`_adam_params`)
     t0: jax.Array  # CVaR's t at the start
     family_onehot: jax.Array
     positive_work: jax.Array
@@ -187,9 +286,17 @@ class AdamCell:
 # Cells per device and block: the caller sizes one block per device for its batch.
 @runtime.block_program(rows_per_device=1)
 def adam_program(options: RobustOptions):
-    """A jitted Adam run for a block of `AdamCell`s: returns (u, t, loss trace (steps,)).
+    """A jitted Adam run for a block of `AdamCell`s: returns (u, t, λ, loss trace (steps,),
+    swing row trace (steps,), rad).
 
-    Every cell of a block runs the same number of steps, so the block is one `vmap`."""
+    The swing row (the minibatch's mean end angle ≥ θT − `SWING_MARGIN_DEG`, the sample-average
+    problem's row) is kept by an augmented Lagrangian, ρ/2·max(0, λ/ρ − g)² with
+    ρ = `swing_penalty`, its multiplier λ updated after every step by λ ← max(0, λ − η_k ρ g),
+    η_k the schedule's fraction of its peak (dual steps shrink with the primal ones, so that λ
+    averages the minibatches' noise). Every cell of a block runs the same number of steps, so
+    the block is one `vmap`. The returned u and t are the tail averages (`average_fraction`)."""
+    from ..problems import SWING_MARGIN_DEG
+
     o = options
     schedule = optax.warmup_cosine_decay_schedule(
         init_value=0.0,
@@ -199,61 +306,86 @@ def adam_program(options: RobustOptions):
         end_value=o.final_lr_fraction * o.learning_rate,
     )
     optimiser = optax.adam(schedule)
+    rho = o.swing_penalty
+    n_averaged = max(1, math.ceil(o.average_fraction * o.steps))
+    first_averaged = o.steps - n_averaged
 
     def one(cell: AdamCell):
-        def objective(x, subjects, scales):
+        def objective(x, lam, subjects, scales):
             u, t = x
-            params = _unconstrained_params(u, cell.positive_work)
-            losses, _ = subject_losses(
+            params = _adam_params(u, cell.positive_work)
+            losses, theta_end = subject_losses(
                 params, cell.family_onehot, subjects, scales, cell.w, o.substeps
             )
-            return risk(losses, t, o.objective)
+            target = jnp.mean(subjects.controller.thetaT_rad) - math.radians(SWING_MARGIN_DEG)
+            g = jnp.mean(theta_end) - target
+            penalty = 0.5 * rho * jnp.maximum(0.0, lam / rho - g) ** 2
+            return risk(losses, t, o.objective) + penalty, g
 
-        def step(carry, minibatch):
-            x, state = carry
-            value, grad = jax.value_and_grad(objective)(x, *minibatch)
+        def step(carry, inputs):
+            x, state, lam, mean = carry
+            k, subjects, scales = inputs
+            (value, g), grad = jax.value_and_grad(objective, has_aux=True)(
+                x, lam, subjects, scales
+            )
             updates, state = optimiser.update(grad, state, x)
-            return (optax.apply_updates(x, updates), state), value
+            u, t = optax.apply_updates(x, updates)
+            u = optax.projections.projection_box(u, *box)
+            lam = jnp.maximum(0.0, lam - schedule(k) / o.learning_rate * rho * g)
+            # The tail average of the iterates (`average_fraction`).
+            weight = jnp.where(k >= first_averaged, 1.0 / n_averaged, 0.0)
+            mean = jax.tree.map(lambda m, v: m + weight * v, mean, (u, t))
+            return ((u, t), state, lam, mean), (value, g)
 
+        box = _torque_box(cell.family_onehot, cell.positive_work)
         x0 = (cell.u0, cell.t0)
-        (x, _), trace = jax.lax.scan(step, (x0, optimiser.init(x0)), (cell.subjects, cell.scales))
-        return x[0], x[1], trace
+        zero = jax.tree.map(jnp.zeros_like, x0)
+        carry0 = (x0, optimiser.init(x0), jnp.zeros_like(cell.t0), zero)
+        steps = jnp.arange(cell.scales.shape[0])
+        (_, _, lam, mean), (trace, swing) = jax.lax.scan(
+            step, carry0, (steps, cell.subjects, cell.scales)
+        )
+        return mean[0], mean[1], lam, trace, swing
 
     return jax.jit(jax.vmap(one))
 
 
-def _stream(model, options, seed):
-    """The Adam run's subjects, (steps, batch), drawn at once and sliced step by step."""
-    n = options.steps * options.batch
-    subjects, scales = design_subjects(model, n, seed, options.spread_scale)
-    shape = (options.steps, options.batch)
+def stream_shape(options: RobustOptions) -> tuple[int, int]:
+    """Adam's subjects: (steps, batch), one fresh minibatch per step."""
+    return options.steps, options.batch
+
+
+def _as_stream(population, options):
+    subjects, scales = population
+    shape = stream_shape(options)
+    n = shape[0] * shape[1]
+    if scales.shape[0] != n:
+        raise ValueError(f"Adam's stream needs steps × batch = {n} subjects, got {scales.shape[0]}")
     return jax.tree.map(lambda x: x.reshape(shape + x.shape[1:]), (subjects, scales))
 
 
-def optax_reoptimise(models, seeds, families, start_params, positive_work, w, options):
+def optax_reoptimise(streams, families, start_params, positive_work, w, options):
     """Robust re-optimisation by Adam on fresh minibatches (module docstring).
 
     **Arguments:**
-    - `models`: the calibrated nominal `MuscleLeg` of each problem.
-    - `seeds`: the stream's seed of each problem (equal seeds: the same subjects).
+    - `streams`: each problem's subjects, `(subjects, scales)` of steps × batch subjects from
+      [`design_populations`][], sliced into one fresh minibatch per step (problems that share
+      a stream see the same subjects).
     - `families`, `start_params`, `positive_work`: family, start parameter vector (e.g. the
       nominal optimum) and work mode of each problem.
     - `w`: the eq. 3 weight; `options`: a `RobustOptions`.
 
     **Returns:** a list of dicts: `params` (JSON names), `params_vec`, `t` (CVaR's t; for
-    `"mean"` unused), `loss_trace` (the minibatch objective at every step).
+    `"mean"` unused), `swing_multiplier` (λ), `loss_trace` (the minibatch objective with the
+    swing term at every step), `swing_trace_rad` (the minibatch's swing row g), `finite` (whether
+    the final iterate is finite; a non-finite one is the start, never exported).
     """
     require_float64("optax_reoptimise")
-    streams = {}
-    for m, s in zip(models, seeds):
-        if s not in streams:
-            streams[s] = _stream(m, options, s)
     cells = []
-    for m, s, f, p, pw in zip(models, seeds, families, start_params, positive_work):
-        subjects, scales = streams[s]
+    for population, f, p, pw in zip(streams, families, start_params, positive_work):
+        subjects, scales = _as_stream(population, options)
         vec = np.asarray(p, float)
-        u0 = np.zeros(N_PAD)
-        u0[: n_free(f)] = np.asarray(to_unconstrained(f, jnp.asarray(vec), pw, BOUNDS))
+        u0 = _adam_start(f, vec, pw)
         # CVaR's t starts at the first minibatch's 0.9 quantile of the loss of the start.
         losses, _ = _losses_jit(options.substeps)(
             _all_free(f, vec), jnp.asarray(onehot(f)), subjects, scales, w
@@ -274,18 +406,24 @@ def optax_reoptimise(models, seeds, families, start_params, positive_work, w, op
 
     batch = stack(cells)
     per_device = -(-len(cells) // runtime.batch_mesh().size)
-    u, t, trace = jax.device_get(
+    u, t, lam, trace, swing = jax.device_get(
         runtime.run_blocks(adam_program(options), batch, rows_per_device=per_device)
     )
     out = []
-    for i, (f, pw) in enumerate(zip(families, positive_work)):
-        vec = np.asarray(from_unconstrained(f, jnp.asarray(u[i][: n_free(f)]), pw, BOUNDS))
+    for i, (f, p, pw) in enumerate(zip(families, start_params, positive_work)):
+        vec = np.asarray(_adam_params(jnp.asarray(u[i]), float(pw))[FAMILIES.index(f)])
+        finite = bool(np.all(np.isfinite(vec)) and np.isfinite(t[i]))
+        if not finite:
+            vec = np.asarray(p, float)
         out.append(
             {
                 "params": params_to_dict(f, vec),
                 "params_vec": vec,
                 "t": float(t[i]),
+                "swing_multiplier": float(lam[i]),
                 "loss_trace": np.asarray(trace[i]),
+                "swing_trace_rad": np.asarray(swing[i]),
+                "finite": finite,
             }
         )
     return out
@@ -324,31 +462,50 @@ class SAAProblem:
     z0: jax.Array  # (N_PAD,) mean; (N_PAD + 1 + S,) CVaR: params, t, u
 
 
-def saa_problem(objective: str, substeps: int = DEFAULT_SUBSTEPS):
-    """The black-box `(f, c, h)` of the sample-average problem (module docstring)."""
-    from ..problems import SWING_MARGIN_DEG
+def _members(p: SAAProblem):
+    """One nominal `FamilyProblem` per subject (its own leg and scale, the shared profile)."""
+    n = p.scales.shape[0]
+    zp0 = p.z0[:N_PAD]
+    return FamilyProblem(
+        model=p.subjects,
+        family_onehot=jnp.broadcast_to(p.family_onehot, (n, *p.family_onehot.shape)),
+        w=jnp.broadcast_to(p.w, (n,)),
+        positive_work=jnp.broadcast_to(p.positive_work, (n,)),
+        scale=p.scales,
+        z0=jnp.broadcast_to(zp0, (n, N_PAD)),
+    )
 
-    def problem(z, p: SAAProblem):
+
+def saa_problem(objective: str, substeps: int = DEFAULT_SUBSTEPS) -> nlp.EnsembleProblem:
+    """The sample-average problem as an `nlp.EnsembleProblem` (module docstring).
+
+    Each subject is a member: the nominal re-optimisation's shooting problem on that subject,
+    whose outputs are y_i = (L_i + pinned, swing row_i, the 11 bound rows). The rows combine
+    them affinely: the mean of the members' objectives (mean) or the epigraph
+    t + mean(u)/(1 − α) with u_i ≥ L_i − t and u_i ≥ 0 (CVaR), the mean of their swing rows
+    (the mean end angle ≥ mean θT − margin) and the bound rows, which are the same in every
+    member (they depend on the profile alone)."""
+
+    def combine(z, y, p: SAAProblem):
         zp = z[:N_PAD]
-        losses, theta_end = subject_losses(
-            _params(zp), p.family_onehot, p.subjects, p.scales, p.w, substeps
-        )
-        target = jnp.mean(p.subjects.controller.thetaT_rad) - math.radians(SWING_MARGIN_DEG)
-        swing = jnp.mean(theta_end) - target
-        bounds = sum(
-            p.family_onehot[i] * _bound_rows(f, zp, p.positive_work) for i, f in enumerate(FAMILIES)
-        )
-        pinned = jnp.sum(_unused(zp, p) ** 2)
-        rows = [swing[None], bounds]
+        swing = jnp.mean(y[:, 1])
+        rows = [swing[None], y[0, 2:]]
         if objective == "mean":
-            f = jnp.mean(losses) + pinned
+            f = jnp.mean(y[:, 0])
         else:
+            pinned = jnp.sum(_unused(zp, p) ** 2)
             t, u = z[N_PAD], z[N_PAD + 1 :]
             f = t + jnp.mean(u) / (1 - ALPHA) + pinned
-            rows += [u - (losses - t), u]
+            # u_i − (L_i − t), with L_i = y_i[0] − pinned.
+            rows += [u + t + pinned - y[:, 0], u]
         return f, jnp.zeros(0), jnp.concatenate(rows)
 
-    return problem
+    return nlp.EnsembleProblem(
+        member=shooting_problem(substeps),
+        members=_members,
+        member_decision=lambda z, p: z[:N_PAD],
+        combine=combine,
+    )
 
 
 @runtime.block_program(rows_per_device=1, padding_mask=True)
@@ -375,25 +532,21 @@ def _saa_losses(substeps):
 U_PUSH = 0.01
 
 
-def saa_reoptimise(models, seeds, families, start_params, positive_work, w, options):
+def saa_reoptimise(populations, families, start_params, positive_work, w, options):
     """Robust re-optimisation as a sample-average problem solved by the interior-point method.
 
-    **Arguments:** as [`optax_reoptimise`][]; `seeds` seed each problem's fixed set of
-    `options.saa_subjects` subjects.
+    **Arguments:** as [`optax_reoptimise`][], with `populations` each problem's fixed set
+    `(subjects, scales)` (e.g. `options.saa_subjects` subjects from [`design_populations`][]).
 
     **Returns:** a list of dicts: `params`, `params_vec`, `converged`, `iterations`,
-    `dual_infeasibility`, `objective` (the sample's rounded-profile objective).
+    `dual_infeasibility`, `objective` (the sample's rounded-profile objective), `finite`
+    (a non-finite iterate is replaced by the start, and is never `converged`).
     """
     require_float64("saa_reoptimise")
     from ..problems import stack
 
-    sets = {}
-    for m, s in zip(models, seeds):
-        if s not in sets:
-            sets[s] = design_subjects(m, options.saa_subjects, s, options.spread_scale)
     problems = []
-    for s, f, p, pw in zip(seeds, families, start_params, positive_work):
-        subjects, scales = sets[s]
+    for (subjects, scales), f, p, pw in zip(populations, families, start_params, positive_work):
         z0 = padded_start(f, p, pw)
         if options.objective != "mean":
             losses, _ = _saa_losses(options.substeps)(
@@ -421,16 +574,20 @@ def saa_reoptimise(models, seeds, families, start_params, positive_work, w, opti
         )
     )
     out = []
-    for i, f in enumerate(families):
+    for i, (f, p) in enumerate(zip(families, start_params)):
         vec = np.asarray(_params(jnp.asarray(res.z[i][:N_PAD]))[FAMILIES.index(f)])
+        finite = bool(np.all(np.isfinite(res.z[i])) and np.isfinite(res.objective[i]))
+        if not finite:
+            vec = np.asarray(p, float)
         out.append(
             {
                 "params": params_to_dict(f, vec),
                 "params_vec": vec,
-                "converged": bool(res.converged[i]),
+                "converged": bool(res.converged[i]) and finite,
                 "iterations": int(res.iterations[i]),
                 "dual_infeasibility": float(res.dual_infeasibility[i]),
                 "objective": float(res.objective[i]),
+                "finite": finite,
             }
         )
     return out
