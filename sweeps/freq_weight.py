@@ -3,6 +3,9 @@
     python sweeps/freq_weight.py [--out results] [--freqs 0.8,0.9,1.1,1.2] [--stages pendulum]
         [--subject FILE.toml] [--smoke]
 
+Stages: pendulum, muscle, profiles, trials (the default run), and robust (designs for a
+population of subjects; asked for by name, e.g. `--stages robust` after a default run).
+
 Writes DIR/summary.json (schema jaxswing.summary/1) and DIR/figures/. A stage run on its
 own updates only its own keys of an existing summary, so nothing earlier is lost (unless the
 subject changed: then the earlier stages' results are not reused).
@@ -24,7 +27,12 @@ import sys
 import time
 from pathlib import Path
 
-STAGES = ("pendulum", "muscle", "profiles", "trials")
+STAGES = ("pendulum", "muscle", "profiles", "trials", "robust")
+# The robust stage designs and judges on thousands of simulated subjects (minutes to tens of
+# minutes on a laptop): asked for by name (`--stages robust`), not part of the default run.
+DEFAULT_STAGES = ("pendulum", "muscle", "profiles", "trials")
+# Stages that start from the profiles stage's results.
+NEEDS_PROFILES = ("trials", "robust")
 SCHEMA = "jaxswing.summary/1"
 FREQUENCY_FACTOR_RANGE = (0.6, 1.4)
 """Frequency factors of NF the job accepts: the calibration meets the timing over this range
@@ -43,7 +51,11 @@ def parse_args(argv):
         default=None,
         help="frequency factors of NF, comma list (default 0.8,0.9,1.1,1.2; smoke 0.8,1.2)",
     )
-    p.add_argument("--stages", default=",".join(STAGES), help=f"comma list of {', '.join(STAGES)}")
+    p.add_argument(
+        "--stages",
+        default=",".join(DEFAULT_STAGES),
+        help=f"comma list of {', '.join(STAGES)} (default: all but robust), run in that order",
+    )
     p.add_argument("--costs", default=None, help="pendulum costs, comma list (default: all six)")
     p.add_argument(
         "--subject",
@@ -85,7 +97,23 @@ def parse_args(argv):
     for s in args.stages:
         if s not in STAGES:
             raise BadInput(f"--stages: unknown stage {s!r}; choose from {', '.join(STAGES)}")
+    args.stages = [s for s in STAGES if s in args.stages]
     return args
+
+
+def check_prerequisites(args, summary):
+    """A stage that starts from the profiles' results, asked for without the profiles stage
+    and without its results in the output folder, is refused before anything runs."""
+    if "profiles" in args.stages:
+        return
+    have = {e.get("freq_factor") for e in summary.get("profiles", [])}
+    lacking = [k for k in args.freqs if k not in have]
+    for stage in NEEDS_PROFILES:
+        if stage in args.stages and lacking:
+            raise BadInput(
+                f"--stages: {stage} needs the profiles stage's results for "
+                f"{', '.join(f'{k:g}' for k in lacking)} NF in {args.out}; add profiles to --stages"
+            )
 
 
 def prepare_out(out):
@@ -158,6 +186,11 @@ def main(argv=None):
     earlier = summary.get("config", {}).get("subject")
     if earlier is not None and earlier != head["config"]["subject"]:
         summary = {}  # another subject: nothing of an earlier run applies
+    try:
+        check_prerequisites(args, summary)
+    except BadInput as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     summary.update(head)
     summary["created"] = datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
     timing = summary.get("timing", {})
@@ -181,6 +214,10 @@ def main(argv=None):
             pipeline.write_report(summary, out)
         elif stage == "trials":
             summary["trials"], summary["fidelity"] = pipeline.trials_stage(
+                args.freqs, out, args.smoke, progress, summary, subject
+            )
+        elif stage == "robust":
+            summary["robust"] = pipeline.robust_stage(
                 args.freqs, out, args.smoke, progress, summary, subject
             )
         timing[stage] = round(time.perf_counter() - t0, 3)

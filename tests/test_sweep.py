@@ -2,6 +2,7 @@
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -220,3 +221,46 @@ def test_smoke_population_and_trials(smoke):
     assert f["headline"] and -1.0 <= f["spearman_table2"] <= 1.0
     assert "Spearman" in (out / "fidelity.md").read_text()
     assert (out / "figures" / "fidelity_predicted_vs_measured.png").stat().st_size > 5000
+
+
+ROBUST_BLOCK = {"pr_mean", "pr_ci95", "pr_cvar90", "pr_nominal_subject"}
+
+
+def test_smoke_robust_stage_on_its_own(smoke, tmp_path):
+    from hardware_bridge.profile import load_profile
+
+    src, _ = smoke
+    out = tmp_path / "run"
+    shutil.copytree(src, out)  # the smoke run's profiles, without touching its folder
+    proc = run("--smoke", "--out", str(out), "--stages", "robust")
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    entries = summary["robust"]
+    assert len(entries) == 6 * 2  # profiles × smoke frequencies
+    assert len(summary["profiles"]) == 12  # the earlier stages' results are kept
+    for e in entries:
+        assert {"name", "freq_factor", "params", "objective", "p_value"} <= set(e)
+        assert {"optax_vs_saa_pp", "converged", "file"} <= set(e)
+        assert e["objective"] == "mean"
+        for block in ("nominal", "robust"):
+            assert ROBUST_BLOCK <= set(e[block])
+            lo, hi = e[block]["pr_ci95"]
+            assert lo <= e[block]["pr_mean"] <= hi
+            # The worst tenth is no better than the mean.
+            assert e[block]["pr_cvar90"] >= e[block]["pr_mean"]
+        assert np.isfinite(e["optax_vs_saa_pp"]) and 0.0 <= e["p_value"] <= 1.0
+        path = out / e["file"]
+        assert path.name == f"{e['name']}-R_{round(100 * e['freq_factor'])}.json"
+        profile = load_profile(path)  # the bridge's schema
+        assert profile.name == f"{e['name']}-R"
+        doc = json.loads(path.read_text())
+        assert "Adam" in doc["provenance"]["design"] and doc["provenance"]["objective"] == "mean"
+    assert (out / "figures" / "robust_pr_distribution.png").stat().st_size > 5000
+    assert "robust" in summary["timing"]
+
+
+def test_robust_stage_without_profiles_is_refused_in_one_line(tmp_path):
+    proc = run("--smoke", "--out", str(tmp_path), "--stages", "robust")
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "profiles" in lines[0] and "Traceback" not in proc.stderr
