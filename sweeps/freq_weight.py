@@ -63,6 +63,18 @@ def parse_args(argv):
         help="subject and device TOML file (default: the paper's subject, "
         "jaxswing/models/subjects/paper.toml)",
     )
+    p.add_argument(
+        "--robust-objective",
+        default="mean",
+        help="robust stage: the design's objective over subjects, mean or cvar90 (default mean)",
+    )
+    p.add_argument(
+        "--spread-scale",
+        type=float,
+        default=2.0,
+        help="robust stage: the design population's spreads, in multiples of the validation's "
+        "(default 2)",
+    )
     p.add_argument("--smoke", action="store_true", help="tiny and fast, for tests")
     p.add_argument(
         "--cpu-devices",
@@ -98,6 +110,10 @@ def parse_args(argv):
         if s not in STAGES:
             raise BadInput(f"--stages: unknown stage {s!r}; choose from {', '.join(STAGES)}")
     args.stages = [s for s in STAGES if s in args.stages]
+    if args.robust_objective not in ("mean", "cvar90"):
+        raise BadInput(f"--robust-objective: {args.robust_objective!r}; choose mean or cvar90")
+    if not math.isfinite(args.spread_scale) or args.spread_scale < 0:
+        raise BadInput(f"--spread-scale: must be finite and ≥ 0, got {args.spread_scale}")
     return args
 
 
@@ -218,7 +234,14 @@ def main(argv=None):
             )
         elif stage == "robust":
             summary["robust"] = pipeline.robust_stage(
-                args.freqs, out, args.smoke, progress, summary, subject
+                args.freqs,
+                out,
+                args.smoke,
+                progress,
+                summary,
+                subject,
+                objective=args.robust_objective,
+                spread_scale=args.spread_scale,
             )
         timing[stage] = round(time.perf_counter() - t0, 3)
         progress(f"stage {stage}: done in {timing[stage]:.1f} s")

@@ -85,6 +85,8 @@ def test_smoke_writes_figures(smoke):
         (["--freqs", "0.8,abc"], "--freqs"),
         (["--stages", "pendulum,nope"], "--stages"),
         (["--costs", "rms,beauty"], "--costs"),
+        (["--robust-objective", "worst"], "--robust-objective"),
+        (["--spread-scale", "-1"], "--spread-scale"),
         (["--cpu-devices", "-1"], "--cpu-devices"),
     ],
 )
@@ -243,7 +245,7 @@ def test_smoke_robust_stage_on_its_own(smoke, tmp_path):
         assert {"optax_vs_saa_pp", "converged", "file"} <= set(e)
         assert e["objective"] == "mean"
         for block in ("nominal", "robust"):
-            assert ROBUST_BLOCK <= set(e[block])
+            assert ROBUST_BLOCK | {"eq3_mean"} <= set(e[block])
             lo, hi = e[block]["pr_ci95"]
             assert lo <= e[block]["pr_mean"] <= hi
             # The worst tenth is no better than the mean.

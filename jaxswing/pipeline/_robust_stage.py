@@ -32,6 +32,7 @@ from ..profiles import (
     optax_reoptimise,
     paired_comparison,
     params_from_dict,
+    population_losses,
     population_rms_bio_torque,
     pr_figures,
     profile_document,
@@ -63,21 +64,27 @@ def run(
     subject: Subject | None = None,
     options: RobustOptions | None = None,
     n_held_out: int | None = None,
+    *,
+    objective: str | None = None,
+    spread_scale: float | None = None,
 ):
     """Everything of the stage; returns the summary's `robust` entries and writes the files.
 
     **Arguments:** `freqs`, `out`, `smoke`, `progress`, `summary`, `subject` as for the other
-    stages; `options` (a `RobustOptions`) and `n_held_out` override the run's defaults.
+    stages; `options` (a `RobustOptions`) and `n_held_out` override the run's defaults, and
+    `objective`, `spread_scale` those two of its options.
 
     **Returns:** one entry per profile and frequency: `name`, `freq_factor`, `params`,
     `objective`, the `nominal`, `robust` (Adam's, exported) and `saa` blocks of held-out
-    figures, `p_value`, `optax_vs_saa_pp`, `converged` (the SAA converged and Adam agrees
+    figures (`pr_figures`, and `eq3_mean`: the mean of the design's loss L), `p_value`, `optax_vs_saa_pp`, `converged` (the SAA converged and Adam agrees
     with it within `AGREEMENT_PP`), `file`, and the paired differences, the solvers' report
     and times.
     """
     subject = Subject() if subject is None else subject
     freqs = list(freqs)
     options = options or (SMOKE_OPTIONS if smoke else FULL_OPTIONS)
+    changes = {"objective": objective, "spread_scale": spread_scale}
+    options = dataclasses.replace(options, **{k: v for k, v in changes.items() if v is not None})
     n_held_out = n_held_out or (N_HELD_OUT_SMOKE if smoke else N_HELD_OUT)
     nominal = {(e["name"], e["freq_factor"]): e for e in summary.get("profiles", [])}
     missing = [f"{n} {_pct(k)}" for k in freqs for n in ORDER if (n, k) not in nominal]
@@ -146,12 +153,14 @@ def run(
         nom_subject, rms = rms_all[0], rms_all[1:]
         pr = (rms - rms[:, :1]) / rms[:, :1]
         pr_nom_subject = (nom_subject - nom_subject[0]) / nom_subject[0]
+        losses = population_losses(*held[i], fams[1:], vecs[1:], DEFAULT_W, options.substeps)
         m = len(here)
         for c, j in enumerate(here):
             name = cases[j][0]
             cols = {"nominal": 1 + c, "robust": 1 + m + c, "saa": 1 + 2 * m + c}
             figs = {
                 key: pr_figures(rms[:, col], rms[:, 0], pr_nom_subject[col])
+                | {"eq3_mean": float(np.mean(losses[col - 1]))}
                 for key, col in cols.items()
             }
             comparison = paired_comparison(pr[:, cols["nominal"]], pr[:, cols["robust"]])

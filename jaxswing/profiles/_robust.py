@@ -325,9 +325,7 @@ def adam_program(options: RobustOptions):
         def step(carry, inputs):
             x, state, lam, mean = carry
             k, subjects, scales = inputs
-            (value, g), grad = jax.value_and_grad(objective, has_aux=True)(
-                x, lam, subjects, scales
-            )
+            (value, g), grad = jax.value_and_grad(objective, has_aux=True)(x, lam, subjects, scales)
             updates, state = optimiser.update(grad, state, x)
             u, t = optax.apply_updates(x, updates)
             u = optax.projections.projection_box(u, *box)
@@ -594,6 +592,33 @@ def saa_reoptimise(populations, families, start_params, positive_work, w, option
 
 
 # --------------------------------------------------------------------------- judging
+
+
+def population_losses(subjects, scales, families, params_vecs, w, substeps=DEFAULT_SUBSTEPS):
+    """The design's own loss L_i (eq. 3 over each subject's scale, the profile rounded as the
+    designs see it) of every subject with every profile: (n_profiles, n_subjects).
+
+    The held-out check that a design did what it minimises, beside the PR figures (PR is
+    the RMS of τ_b alone; eq. 3 also prices the motor's effort)."""
+    z = np.zeros((len(families), N_PAD))
+    for i, (f, v) in enumerate(zip(families, params_vecs)):
+        z[i, : n_free(f)] = np.asarray(v)[: n_free(f)]
+    onehots = np.stack([onehot(f) for f in families])
+    return np.asarray(
+        _population_losses(substeps)(jnp.asarray(z), jnp.asarray(onehots), subjects, scales, w)
+    )
+
+
+@functools.cache
+def _population_losses(substeps):
+    def program(z, onehots, subjects, scales, w):
+        def one(profile):
+            zi, oh = profile
+            return subject_losses(_params(zi), oh, subjects, scales, w, substeps)[0]
+
+        return jax.lax.map(one, (z, onehots))  # one profile at a time: a batch of n swings
+
+    return jax.jit(program)
 
 
 def pr_figures(rms, rms_unassisted, nominal_subject_pr):
