@@ -158,3 +158,39 @@ def test_adam_and_the_sample_average_solve_agree(model, nominal):
             rb._all_free(f, a["params_vec"]), jnp.asarray(onehot(f)), *fixed, DEFAULT_W
         )
         assert float(jnp.mean(losses_a)) == pytest.approx(s["objective"], rel=2e-3)
+
+
+def test_acceptance_figures_over_cells():
+    from jaxswing.pipeline._robust_stage import acceptance
+
+    def block(mean, half, cvar, subject):
+        return {
+            "pr_mean": mean,
+            "pr_ci95": [mean - half, mean + half],
+            "pr_cvar90": cvar,
+            "pr_nominal_subject": subject,
+        }
+
+    entries = [
+        # The worst tenth 2 pp better, the mean within its interval, 1 pp lost on the nominal.
+        {
+            "name": "RMS",
+            "freq_factor": 0.8,
+            "nominal": block(-0.30, 0.004, -0.20, -0.31),
+            "robust": block(-0.297, 0.004, -0.22, -0.30),
+            "converged": True,
+        },
+        # The mean 1 pp worse, beyond its 0.4 pp interval; the tail unchanged.
+        {
+            "name": "PKK",
+            "freq_factor": 1.2,
+            "nominal": block(-0.30, 0.004, -0.20, -0.31),
+            "robust": block(-0.29, 0.004, -0.20, -0.28),
+            "converged": False,
+        },
+    ]
+    a = acceptance(entries)
+    assert a["cvar90_gain_pp"] == pytest.approx(1.0)
+    assert a["worse_mean_cells"] == ["PKK 120% NF"]
+    assert a["max_nominal_subject_loss_pp"] == pytest.approx(3.0)
+    assert a["agreeing_cells"] == 1 and a["cells"] == 2

@@ -258,6 +258,7 @@ def test_smoke_robust_stage_on_its_own(smoke, tmp_path):
         doc = json.loads(path.read_text())
         assert "Adam" in doc["provenance"]["design"] and doc["provenance"]["objective"] == "mean"
     assert (out / "figures" / "robust_pr_distribution.png").stat().st_size > 5000
+    assert "worst tenth" in (out / "robust.md").read_text()
     assert "robust" in summary["timing"]
 
 

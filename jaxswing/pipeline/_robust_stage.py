@@ -214,6 +214,7 @@ def run(
         f"robust: {agreed}/{len(entries)} profiles with the SAA converged and Adam within "
         f"{AGREEMENT_PP} pp of it; held-out judged in {judge_s:.1f} s"
     )
+    write_report(entries, out / "robust.md")
     plots.draw_later(
         pr_distributions,
         distributions,
@@ -223,6 +224,87 @@ def run(
         out / "figures" / "robust_pr_distribution.png",
     )
     return entries
+
+
+def acceptance(entries):
+    """The robust designs against the nominal ones over every cell (percentage points):
+    `cvar90_gain_pp` (mean over cells of nominal − robust CVaR of PR at 0.9: positive is
+    better), `worse_mean_cells` (cells whose robust expected PR is worse than the nominal's by
+    more than its 95 % half-width), `max_nominal_subject_loss_pp` (the largest loss of PR on
+    the nominal subject), `agreeing_cells` (the SAA converged and within `AGREEMENT_PP`)."""
+    gain = [100 * (e["nominal"]["pr_cvar90"] - e["robust"]["pr_cvar90"]) for e in entries]
+    worse = [
+        f"{e['name']} {_pct(e['freq_factor'])}"
+        for e in entries
+        if e["robust"]["pr_mean"] - e["nominal"]["pr_mean"]
+        > (e["robust"]["pr_ci95"][1] - e["robust"]["pr_ci95"][0]) / 2
+    ]
+    loss = [
+        100 * (e["robust"]["pr_nominal_subject"] - e["nominal"]["pr_nominal_subject"])
+        for e in entries
+    ]
+    return {
+        "cells": len(entries),
+        "cvar90_gain_pp": float(np.mean(gain)),
+        "worse_mean_cells": worse,
+        "max_nominal_subject_loss_pp": float(np.max(loss)),
+        "agreeing_cells": int(sum(e["converged"] for e in entries)),
+    }
+
+
+def write_report(entries, path):
+    """`robust.md`: every cell's held-out figures, nominal against robust, and `acceptance`."""
+    a = acceptance(entries)
+    e0 = entries[0]
+    lines = [
+        (
+            f"# Robust designs ({e0['objective']} of eq. 3, spreads ×{e0['spread_scale']:g}), "
+            f"judged on {e0['n_held_out']} held-out subjects per frequency"
+        ),
+        "",
+        (
+            "PR in %: expected (95 % interval), CVaR at 0.9 (the worst tenth's mean), on the "
+            "nominal subject; eq3: the mean of the designs' loss; gap: Adam − SAA expected PR (pp)."
+        ),
+        "",
+        (
+            "| profile | NF | nominal E PR | robust E PR | nominal CVaR | robust CVaR "
+            "| nominal subj. | robust subj. | nominal eq3 | robust eq3 | p | gap | agree |"
+        ),
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+
+    def ci(b):
+        lo, hi = b["pr_ci95"]
+        return f"{100 * b['pr_mean']:.2f} ({100 * lo:.2f}, {100 * hi:.2f})"
+
+    for e in entries:
+        n, r = e["nominal"], e["robust"]
+        lines.append(
+            f"| {e['name']} | {_pct(e['freq_factor'])} | {ci(n)} | {ci(r)} "
+            f"| {100 * n['pr_cvar90']:.2f} | {100 * r['pr_cvar90']:.2f} "
+            f"| {100 * n['pr_nominal_subject']:.2f} | {100 * r['pr_nominal_subject']:.2f} "
+            f"| {n['eq3_mean']:.4f} | {r['eq3_mean']:.4f} | {e['p_value']:.2g} "
+            f"| {e['optax_vs_saa_pp']:+.2f} | {'yes' if e['converged'] else 'no'} |"
+        )
+    lines += [
+        "",
+        (
+            f"- CVaR of PR at 0.9, nominal − robust, mean over the {a['cells']} cells: "
+            f"{a['cvar90_gain_pp']:+.2f} pp (positive: the robust designs' worst tenth is better off)."
+        ),
+        f"- Cells whose robust expected PR is worse than the nominal's by more than its "
+        f"interval: {len(a['worse_mean_cells'])}"
+        + (f" ({', '.join(a['worse_mean_cells'])})" if a["worse_mean_cells"] else "")
+        + ".",
+        f"- Largest loss of PR on the nominal subject: {a['max_nominal_subject_loss_pp']:+.2f} pp.",
+        (
+            f"- Adam and the SAA agree (SAA converged, within {AGREEMENT_PP} pp): "
+            f"{a['agreeing_cells']} of {a['cells']} cells."
+        ),
+        "",
+    ]
+    path.write_text("\n".join(lines))
 
 
 def _document(name, family, positive_work, k, nf, result, limits, figs, options, i):
