@@ -245,7 +245,8 @@ def test_smoke_robust_stage_on_its_own(smoke, tmp_path):
         assert {"optax_vs_saa_pp", "converged", "file"} <= set(e)
         assert e["objective"] == "mean"
         for block in ("nominal", "robust"):
-            assert ROBUST_BLOCK | {"eq3_mean"} <= set(e[block])
+            assert ROBUST_BLOCK | {"eq3_mean", "eq3_cvar90"} <= set(e[block])
+            assert e[block]["eq3_cvar90"] >= e[block]["eq3_mean"]
             lo, hi = e[block]["pr_ci95"]
             assert lo <= e[block]["pr_mean"] <= hi
             # The worst tenth is no better than the mean.

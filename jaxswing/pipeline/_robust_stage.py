@@ -76,7 +76,8 @@ def run(
 
     **Returns:** one entry per profile and frequency: `name`, `freq_factor`, `params`,
     `objective`, the `nominal`, `robust` (Adam's, exported) and `saa` blocks of held-out
-    figures (`pr_figures`, and `eq3_mean`: the mean of the design's loss L), `p_value`, `optax_vs_saa_pp`, `converged` (the SAA converged and Adam agrees
+    figures (`pr_figures`, and `eq3_mean`, `eq3_cvar90`: the mean and the CVaR at 0.9 of the
+    designs' own loss L), `p_value`, `optax_vs_saa_pp`, `converged` (the SAA converged and Adam agrees
     with it within `AGREEMENT_PP`), `file`, and the paired differences, the solvers' report
     and times.
     """
@@ -160,7 +161,10 @@ def run(
             cols = {"nominal": 1 + c, "robust": 1 + m + c, "saa": 1 + 2 * m + c}
             figs = {
                 key: pr_figures(rms[:, col], rms[:, 0], pr_nom_subject[col])
-                | {"eq3_mean": float(np.mean(losses[col - 1]))}
+                | {
+                    "eq3_mean": float(np.mean(losses[col - 1])),
+                    "eq3_cvar90": cvar(losses[col - 1]),
+                }
                 for key, col in cols.items()
             }
             comparison = paired_comparison(pr[:, cols["nominal"]], pr[:, cols["robust"]])
@@ -264,7 +268,8 @@ def write_report(entries, path):
         "",
         (
             "PR in %: expected (95 % interval), CVaR at 0.9 (the worst tenth's mean), on the "
-            "nominal subject; eq3: the mean of the designs' loss; gap: Adam − SAA expected PR (pp)."
+            "nominal subject; eq3: the mean (and CVaR at 0.9) of the designs' own loss L; gap: "
+            "Adam − SAA expected PR (pp)."
         ),
         "",
         (
@@ -273,6 +278,10 @@ def write_report(entries, path):
         ),
         "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
+
+    def _eq3(b):
+        tail = f" ({b['eq3_cvar90']:.4f})" if "eq3_cvar90" in b else ""
+        return f"{b['eq3_mean']:.4f}{tail}"
 
     def ci(b):
         lo, hi = b["pr_ci95"]
@@ -284,7 +293,7 @@ def write_report(entries, path):
             f"| {e['name']} | {_pct(e['freq_factor'])} | {ci(n)} | {ci(r)} "
             f"| {100 * n['pr_cvar90']:.2f} | {100 * r['pr_cvar90']:.2f} "
             f"| {100 * n['pr_nominal_subject']:.2f} | {100 * r['pr_nominal_subject']:.2f} "
-            f"| {n['eq3_mean']:.4f} | {r['eq3_mean']:.4f} | {e['p_value']:.2g} "
+            f"| {_eq3(n)} | {_eq3(r)} | {e['p_value']:.2g} "
             f"| {e['optax_vs_saa_pp']:+.2f} | {'yes' if e['converged'] else 'no'} |"
         )
     lines += [
