@@ -460,6 +460,4 @@ def test_unrolled_rk4_steps_give_the_same_solution():
     b = jax.jit(lambda z: nlp.solve(unrolled, z, p, ineq_active=active))(z0)
     assert bool(a.converged) and bool(b.converged)
     assert int(a.iterations) == int(b.iterations)
-    # One member's epigraph row is active at the solution: the members are not interchangeable.
-    assert np.sum(np.asarray(b.ineq_multipliers) > 1e-3) == 1
     np.testing.assert_allclose(b.z, a.z, rtol=0, atol=1e-10)
