@@ -1,0 +1,106 @@
+"""How far the robust stage's two solvers disagree because of the SAA set's size.
+
+    python sweeps/robust_saa_size.py [--out results] [--subjects 128] [--cells RMS:1.1,...]
+
+Re-solves the sample-average problem of the chosen cells of a finished robust stage
+(`--out`'s summary.json) on a larger fixed set of subjects (its own seed, the stage's
+distribution), judges it on the stage's held-out subjects, and prints the gap to Adam's
+exported design in expected PR (pp) and in the held-out mean of the design loss, beside the
+stage's gap at its own SAA size. Default cells: those the stage reports as not agreeing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--out", default="results")
+    p.add_argument("--subjects", type=int, default=128)
+    p.add_argument("--cells", default=None, help="NAME:k comma list (default: not agreeing)")
+    args = p.parse_args(sys.argv[1:] if argv is None else argv)
+    summary = json.loads((Path(args.out) / "summary.json").read_text())
+    entries = summary.get("robust")
+    if not entries:
+        print(f"error: no robust stage results in {args.out}/summary.json", file=sys.stderr)
+        return 2
+
+    import dataclasses
+
+    import jax
+    import numpy as np
+
+    jax.config.update("jax_enable_x64", True)
+    from jaxswing.problems import DEFAULT_W, calibrate
+    from jaxswing.profiles import (
+        HELD_OUT_SEED,
+        RobustOptions,
+        design_populations,
+        params_from_dict,
+        population_losses,
+        population_rms_bio_torque,
+        saa_reoptimise,
+    )
+
+    if args.cells:
+        wanted = {(n, float(k)) for n, k in (c.split(":") for c in args.cells.split(","))}
+        cells = [e for e in entries if (e["name"], e["freq_factor"]) in wanted]
+    else:
+        cells = [e for e in entries if not e["converged"]]
+    freqs = sorted({e["freq_factor"] for e in summary["robust"]})
+    nominal = {(e["name"], e["freq_factor"]): e for e in summary["profiles"]}
+    e0 = cells[0]
+    options = dataclasses.replace(
+        RobustOptions(),
+        objective=e0["objective"],
+        spread_scale=e0["spread_scale"],
+        saa_subjects=args.subjects,
+    )
+    models, _ = calibrate(freqs)
+    models = [jax.tree.map(lambda x, i=i: x[i], models) for i in range(len(freqs))]
+    here = sorted({freqs.index(e["freq_factor"]) for e in cells})
+    # The stage's held-out subjects (same seed, same size), and a new, larger SAA set.
+    requests = []
+    for i in here:
+        requests += [
+            (models[i], freqs[i], args.subjects, 26_500 + i),
+            (models[i], freqs[i], e0["n_held_out"], HELD_OUT_SEED + i),
+        ]
+    pops = design_populations(requests, options.spread_scale)
+    drawn = {i: (pops[2 * j], pops[2 * j + 1]) for j, i in enumerate(here)}
+    t0 = time.perf_counter()
+    fams = [e["family"] for e in cells]
+    starts = [
+        np.asarray(params_from_dict(e["family"], nominal[(e["name"], e["freq_factor"])]["params"]))
+        for e in cells
+    ]
+    sets = [drawn[freqs.index(e["freq_factor"])][0] for e in cells]
+    pws = [e["positive_work"] for e in cells]
+    saa = saa_reoptimise(sets, fams, starts, pws, DEFAULT_W, options)
+    print(f"SAA on {args.subjects} subjects: {time.perf_counter() - t0:.0f} s")
+    print("cell | stage gap (pp) | gap at this size (pp) | L Adam − L SAA (%) | SAA converged")
+    for e, r in zip(cells, saa):
+        held = drawn[freqs.index(e["freq_factor"])][1]
+        f = e["family"]
+        adam = np.asarray(params_from_dict(f, e["params"]))
+        rms = np.asarray(
+            population_rms_bio_torque(held[0], ["rms", f, f], [np.zeros(4), adam, r["params_vec"]])
+        )
+        pr = (rms[:, 1:] - rms[:, :1]) / rms[:, :1]
+        loss = population_losses(*held, [f, f], [adam, r["params_vec"]], DEFAULT_W)
+        gap = 100 * (pr[:, 0].mean() - pr[:, 1].mean())
+        dl = 100 * (loss[0].mean() / loss[1].mean() - 1)
+        print(
+            f"{e['name']} {e['freq_factor']:g} | {e['optax_vs_saa_pp']:+.2f} | {gap:+.2f} "
+            f"| {dl:+.3f} | {r['converged']}"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
