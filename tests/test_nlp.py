@@ -59,6 +59,19 @@ def test_pendulum_shooting_derivatives_equal_the_black_box(interpolation, positi
         np.testing.assert_allclose(hb, hb.T, atol=1e-12 * np.max(np.abs(hb)))
 
 
+def _two_parameter_chain(vector_field, outputs):
+    """Six intervals of 0.1 s (5 RK4 steps each) from (0.5, 0), both entries of z acting on
+    every interval."""
+    return nlp.ShootingProblem(
+        vector_field=vector_field,
+        interval_length=lambda p: 0.1,
+        substeps=5,
+        initial_state=lambda p: jnp.array([0.5, 0.0]),
+        interval_inputs=lambda z, p: jnp.broadcast_to(z, (6, 2)),
+        outputs=outputs,
+    )
+
+
 def _oscillator_problem():
     """A nonlinear oscillator whose two parameters (stiffness, drive) act on every interval:
     n = 2 unknowns, fewer than an interval's n_x + n_v = 4 inputs."""
@@ -71,14 +84,7 @@ def _oscillator_problem():
         f = jnp.sum(jnp.sin(states[..., 0]) ** 2) + z @ z
         return f, final[:1] - 0.3, jnp.stack([final[1] + 2.0, z[0] - 0.1])
 
-    return nlp.ShootingProblem(
-        vector_field=vector_field,
-        interval_length=lambda p: 0.1,
-        substeps=5,
-        initial_state=lambda p: jnp.array([0.5, 0.0]),
-        interval_inputs=lambda z, p: jnp.broadcast_to(z, (6, 2)),
-        outputs=outputs,
-    )
+    return _two_parameter_chain(vector_field, outputs)
 
 
 def test_few_global_parameters_take_the_projected_hessian():
@@ -107,14 +113,7 @@ def _damped_pendulum_ensemble():
         f = jnp.mean((states[..., 0] - 0.2) ** 2) + 0.01 * z @ z
         return f, final[:1] - 0.3, final[1:] + 1.0
 
-    member = nlp.ShootingProblem(
-        vector_field=vector_field,
-        interval_length=lambda p: 0.1,
-        substeps=5,
-        initial_state=lambda p: jnp.array([0.5, 0.0]),
-        interval_inputs=lambda z, p: jnp.broadcast_to(z, (6, 2)),
-        outputs=outputs,
-    )
+    member = _two_parameter_chain(vector_field, outputs)
 
     def combine(z, y, params):
         f = jnp.mean(y[:, 0]) + 0.1 * jnp.sum(jnp.sin(z) ** 2)
