@@ -385,9 +385,8 @@ def optax_reoptimise(streams, families, start_params, positive_work, w, options)
         vec = np.asarray(p, float)
         u0 = _adam_start(f, vec, pw)
         # CVaR's t starts at the first minibatch's 0.9 quantile of the loss of the start.
-        losses, _ = _losses_jit(options.substeps)(
-            _all_free(f, vec), jnp.asarray(onehot(f)), subjects, scales, w
-        )
+        first = jax.tree.map(lambda x: x[0], (subjects, scales))
+        losses, _ = _losses(options.substeps)(_all_free(f, vec), jnp.asarray(onehot(f)), *first, w)
         t0 = float(np.quantile(np.asarray(losses).ravel(), ALPHA))
         cells.append(
             AdamCell(
@@ -432,17 +431,6 @@ def _all_free(family, vec):
     z = np.zeros(N_PAD)
     z[: n_free(family)] = np.asarray(vec)[: n_free(family)]
     return _params(jnp.asarray(z))
-
-
-@functools.cache
-def _losses_jit(substeps):
-    """`subject_losses` over a (steps, batch) stream's first step."""
-
-    def first(params, family_onehot, subjects, scales, w):
-        head = jax.tree.map(lambda x: x[0], (subjects, scales))
-        return subject_losses(params, family_onehot, *head, w, substeps)
-
-    return jax.jit(first)
 
 
 # --------------------------------------------------------------------------- sample average
@@ -519,11 +507,9 @@ def saa_program(objective: str, substeps: int = DEFAULT_SUBSTEPS, options=REOPT_
 
 
 @functools.cache
-def _saa_losses(substeps):
-    def losses(params, family_onehot, subjects, scales, w):
-        return subject_losses(params, family_onehot, subjects, scales, w, substeps)
-
-    return jax.jit(losses)
+def _losses(substeps):
+    """`subject_losses`, jitted: the losses of a start point (CVaR's t and u start there)."""
+    return jax.jit(functools.partial(subject_losses, substeps=substeps))
 
 
 # The CVaR epigraph's u_i start this far above max(L_i − t, 0), strictly inside its rows.
@@ -547,7 +533,7 @@ def saa_reoptimise(populations, families, start_params, positive_work, w, option
     for (subjects, scales), f, p, pw in zip(populations, families, start_params, positive_work):
         z0 = padded_start(f, p, pw)
         if options.objective != "mean":
-            losses, _ = _saa_losses(options.substeps)(
+            losses, _ = _losses(options.substeps)(
                 _params(jnp.asarray(z0)), jnp.asarray(onehot(f)), subjects, scales, float(w)
             )
             losses = np.asarray(losses)
