@@ -408,9 +408,9 @@ def muscle_cases(batch):
 def calibrated_models(freqs):
     import jax
 
-    from jaxswing.models import _leg as leg
+    from jaxswing.problems import calibrate
 
-    calibrated, _ = leg.calibrate(list(freqs))
+    calibrated, _ = calibrate(list(freqs))
     return {k: jax.tree.map(lambda x, i=i: x[i], calibrated) for i, k in enumerate(freqs)}
 
 
@@ -421,7 +421,7 @@ def eq3_problems(cases, substeps):
 
     models = calibrated_models(tuple(sorted({k for k, _ in cases})))
     batch_models = assist.stack([models[k] for k, _ in cases])
-    scale = assist._unassisted_scale(substeps, N_KNOTS)(batch_models)
+    scale = assist.unassisted_scale(batch_models, substeps)
     return assist.Eq3Problem(
         model=batch_models,
         w=jnp.full(len(cases), assist.DEFAULT_W),

@@ -83,3 +83,17 @@ def test_casadi_muscle_model_is_jaxswings():
         b = np.asarray(field_jax(ts, xs, us, *leaves))
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12 * np.max(np.abs(b)))
         np.testing.assert_allclose(float(tau(xs, *values)), float(tau_jax(xs, *leaves)), rtol=1e-12)
+
+
+def test_muscle_problems_are_built_from_calibrated_legs():
+    """The muscle rows' problem set (skipped by --quick): calibrated legs, eq. 3's scale."""
+    sys.path.insert(0, str(SCRIPT.parent))
+    import solver_benchmark as sb
+
+    from jaxswing.models._leg import DEFAULT_SUBSTEPS
+
+    cases = [(1.2, False), (1.2, True)]
+    problems = sb.eq3_problems(cases, DEFAULT_SUBSTEPS)
+    assert np.asarray(problems.positive_work).tolist() == [0.0, 1.0]
+    scale = np.asarray(problems.scale)
+    assert scale.shape == (2,) and np.all(np.isfinite(scale)) and np.all(scale > 0)
