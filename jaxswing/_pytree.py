@@ -6,6 +6,8 @@ from __future__ import annotations
 import dataclasses
 
 import jax
+import jax.numpy as jnp
+import numpy as np
 
 
 def pytree_dataclass(cls):
@@ -14,3 +16,13 @@ def pytree_dataclass(cls):
     names = [f.name for f in dataclasses.fields(cls)]
     jax.tree_util.register_dataclass(cls, data_fields=names, meta_fields=[])
     return cls
+
+
+def stack_trees(trees):
+    """Stack a sequence of pytrees of one structure into one pytree of float arrays with a
+    leading axis. The leaves are gathered on the host: a device `stack` of many scalars is
+    one small dispatch per leaf and tree, which took longer than solving a general pendulum
+    problem."""
+    return jax.tree_util.tree_map(
+        lambda *xs: jnp.asarray(np.stack([np.asarray(x, float) for x in xs])), *trees
+    )

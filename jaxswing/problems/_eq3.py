@@ -31,7 +31,7 @@ import numpy as np
 
 from .. import nlp, runtime
 from .._float64 import require_float64
-from .._pytree import pytree_dataclass
+from .._pytree import pytree_dataclass, stack_trees
 from ..models import (
     DEFAULT_SUBSTEPS,
     FIELD_CURVATURE,
@@ -244,10 +244,7 @@ def _report_with_gate(model, u, substeps):
     return swing_report(model, u, substeps=substeps, vector_field=assisted_vector_field)
 
 
-def stack(trees):
-    return jax.tree_util.tree_map(
-        lambda *xs: jnp.stack([jnp.asarray(x, float) for x in xs]), *trees
-    )
+stack = stack_trees  # models or problems of one structure, batched along a leading axis
 
 
 def solve_eq3(

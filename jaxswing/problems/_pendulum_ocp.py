@@ -22,6 +22,7 @@ import numpy as np
 
 from .. import nlp, runtime
 from .._float64 import require_float64
+from .._pytree import stack_trees
 from ..models import (
     N_KNOTS,
     LegParams,
@@ -223,9 +224,7 @@ def active_rows(p: PendulumProblem, config: DiscreteConfig = DiscreteConfig()):
 
 def stack_problems(problems):
     """Stack a list of problems into one batched problem."""
-    return jax.tree_util.tree_map(
-        lambda *xs: jnp.stack([jnp.asarray(x, float) for x in xs]), *problems
-    )
+    return stack_trees(problems)
 
 
 def solve_pendulum(
@@ -240,6 +239,8 @@ def solve_pendulum(
     batch = stack_problems(problems)
     res = runtime.run_blocks(batch_solver(config, options), batch)
     diag = runtime.run_blocks(_diagnostics(config), (res.z[:, :-1], batch))
+    # On the host at once: indexing device arrays problem by problem is a dispatch per leaf.
+    res, diag = jax.device_get((res, diag))
     out = []
     for i in range(len(problems)):
         d = jax.tree_util.tree_map(lambda x, i=i: x[i], diag)
