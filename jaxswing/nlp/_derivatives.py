@@ -14,6 +14,19 @@ from ..models import RK4_A, RK4_B, rk4_stages
 from ._problem import EnsembleProblem, ShootingProblem, _at_grid_points
 
 
+# Inside the sequential chains (scans over intervals and steps) the matrices are a few rows
+# wide: as products and sums XLA fuses them with the rest of the pass, where a dot is a call
+# of its own per pass (measured on the pendulum: 5-15 % of a CPU solve, docs/solver.md).
+def _small_matmul(a, b):
+    """a @ b over the last two axes, for matrices a few rows wide."""
+    return jnp.sum(a[..., :, :, None] * b[..., None, :, :], axis=-2)
+
+
+def _small_vecmat(x, a):
+    """x @ a over the last axis of x and the second-last of a, for a few rows."""
+    return jnp.sum(x[..., :, None] * a, axis=-2)
+
+
 class _BlackBox:
     """Derivatives of `problem(z, params)` by plain forward and forward-over-reverse AD."""
 
@@ -98,7 +111,7 @@ class _Shooting:
         def chain(dx, inputs):
             jk, vzk = inputs
             sk = jnp.concatenate([dx, vzk], axis=0)
-            return jk[-1] @ sk, sk
+            return _small_matmul(jk[-1], sk), sk
 
         _, sens = jax.lax.scan(chain, jnp.zeros((nx, n), z.dtype), (jac_int, self.vz))
         xz = self._state_sensitivities(jac_int, sens)
@@ -175,7 +188,7 @@ class _Shooting:
 
         def chain(x_sens, jac_i):  # x_sens (N, n_x, m): ∂x_i/∂ξ; jac_i (N, 4, n_x, m)
             def stage(j, y_sens):
-                return jnp.einsum("kab,kbc->kac", jac_i[:, j], jnp.concatenate([y_sens, inputs], 1))
+                return _small_matmul(jac_i[:, j], jnp.concatenate([y_sens, inputs], 1))
 
             y_sens, slopes = [x_sens], [stage(0, x_sens)]
             for j in range(1, 4):
@@ -227,7 +240,7 @@ class _Shooting:
         def back(beta, inputs):
             jk, ak = inputs
             at = ak.at[-1].add(beta)
-            return jnp.einsum("iab,ia->b", jk[..., :nx], at), at
+            return jnp.sum(jk[..., :nx] * at[..., None], axis=(0, 1)), at
 
         _, a_tilde = jax.lax.scan(back, jnp.zeros(nx, z.dtype), (jac_int, a), reverse=True)
 
@@ -240,10 +253,10 @@ class _Shooting:
             fy = jac_i[..., :nx]
             mu = [None, None, None, h * RK4_B[3] * lam]
             for j in (2, 1, 0):
-                mu[j] = h * RK4_B[j] * lam + RK4_A[j + 1] * h * jnp.einsum(
-                    "kab,ka->kb", fy[:, j + 1], mu[j + 1]
+                mu[j] = h * RK4_B[j] * lam + RK4_A[j + 1] * h * _small_vecmat(
+                    mu[j + 1], fy[:, j + 1]
                 )
-            lam_i = a_i + lam + sum(jnp.einsum("kab,ka->kb", fy[:, j], mu[j]) for j in range(4))
+            lam_i = a_i + lam + sum(_small_vecmat(mu[j], fy[:, j]) for j in range(4))
             return lam_i, jnp.stack(mu, 1)
 
         _, mu = jax.lax.scan(
