@@ -49,7 +49,10 @@ re-solve after it. jaxswing uses one JAX device per core (2 here); IPOPT and sci
 `ratio_per_core_vs_casadi` divides by jaxswing's devices.
 
 Reported per problem set: seconds per problem for each solver after warm-up (median of
-`--repeats` for jaxswing and CasADi), jaxswing's compile time, the largest relative
+`--repeats` for jaxswing and CasADi), jaxswing's compile time (pendulum: the seconds its
+calls for that set spent tracing, lowering and compiling, from JAX's compile events, split in
+`jaxswing_compile_parts_s`; the first set pays for the process, a later one only for what is
+new to it), the largest relative
 difference of the optimal costs against CasADi/IPOPT (`max_rel_cost_diff`: jaxswing;
 `scipy_max_rel_cost_diff`: scipy), and the ratios (other solver's time / jaxswing's).
 
@@ -70,6 +73,7 @@ stay on the CPU).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import datetime
 import functools
 import json
@@ -161,6 +165,33 @@ def pendulum_cases(batch):
     return [(float(k), pw) for pw in (False, True) for k in ks]
 
 
+# JAX's compile events, by the name this script reports them under.
+COMPILE_EVENTS = {
+    "/jax/core/compile/jaxpr_trace_duration": "trace",
+    "/jax/core/compile/jaxpr_to_mlir_module_duration": "lower",
+    "/jax/core/compile/backend_compile_duration": "xla",
+}
+
+
+@contextlib.contextmanager
+def compile_seconds():
+    """Seconds spent tracing, lowering and compiling (XLA) inside the block, by JAX's own
+    compile events: what a set of calls waited on before running, whichever call compiled."""
+    import jax.monitoring
+
+    spent = dict.fromkeys(COMPILE_EVENTS.values(), 0.0)
+
+    def listen(event, seconds, **_):
+        if event in COMPILE_EVENTS:
+            spent[COMPILE_EVENTS[event]] += seconds
+
+    jax.monitoring.register_event_duration_secs_listener(listen)
+    try:
+        yield spent
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listen)
+
+
 def compiled_batch_call(program, batch):
     """(compile seconds, a call on `batch` returning host results): the program's blocks, as
     the library runs them (`jaxswing.runtime.run_blocks`), compiled here so that the compile
@@ -185,34 +216,28 @@ def compiled_batch_call(program, batch):
 def jaxswing_pendulum(cases, repeats):
     """jaxswing through the public `solve_pendulum` (what a user calls: the solver's blocks
     per device, the diagnostics, the per-problem dicts): the mixed set, then its general and
-    positive-work halves alone. Also the solver program's compile on its own."""
-    from jaxswing.problems._pendulum_ocp import (
-        DiscreteConfig,
-        batch_solver,
-        pendulum_problem,
-        solve_pendulum,
-        stack_problems,
-    )
+    positive-work halves alone, with the seconds those calls spent compiling."""
+    from jaxswing.problems._pendulum_ocp import pendulum_problem, solve_pendulum
 
     problems = [pendulum_problem("rms", pw, k) for k, pw in cases]
-    t0 = time.perf_counter()
-    solve_pendulum(problems[:1])  # the process's first call: every compile it needs
-    first_call_s = time.perf_counter() - t0
-    one_s = median_time(lambda: solve_pendulum(problems[:1]), max(repeats, 5))
-    batch = stack_problems(problems)
-    compile_s, _ = compiled_batch_call(batch_solver(DiscreteConfig()), batch)
     out, results = {}, {}
-    pw = np.asarray([pw for _, pw in cases])
-    for part, keep in (("", np.ones(len(cases), bool)), ("_general", ~pw), ("_pw", pw)):
-        chosen = [p for p, k in zip(problems, keep) if k]
-        res = solve_pendulum(chosen)  # warm-up (a new number of blocks traces nothing new)
-        seconds = median_time(lambda c=chosen: solve_pendulum(c), repeats)
-        out["s_per_problem" + part] = seconds / len(chosen)
-        results[part] = res
+    with compile_seconds() as compiling:
+        t0 = time.perf_counter()
+        solve_pendulum(problems[:1])  # the process's first call: every compile it needs
+        first_call_s = time.perf_counter() - t0
+        one_s = median_time(lambda: solve_pendulum(problems[:1]), max(repeats, 5))
+        pw = np.asarray([pw for _, pw in cases])
+        for part, keep in (("", np.ones(len(cases), bool)), ("_general", ~pw), ("_pw", pw)):
+            chosen = [p for p, k in zip(problems, keep) if k]
+            res = solve_pendulum(chosen)  # warm-up (a new number of blocks traces nothing new)
+            seconds = median_time(lambda c=chosen: solve_pendulum(c), repeats)
+            out["s_per_problem" + part] = seconds / len(chosen)
+            results[part] = res
     mixed = results[""]
     u = np.stack([r["torque_nm"] for r in mixed])
     return out | {
-        "compile_s": compile_s,
+        "compile_s": sum(compiling.values()),
+        "compile_parts_s": dict(compiling),
         "first_call_s": first_call_s,
         "one_problem_s": one_s,
         "cost": np.mean(u**2, axis=1),
@@ -858,7 +883,7 @@ def summarise(name, batch, jx, cas, sp, variants=None):
             row[f"ratio_vs_casadi_{part}"] = (
                 cas[f"s_per_problem_{part}"] / jx[f"s_per_problem_{part}"]
             )
-    for key in ("first_call_s", "one_problem_s"):
+    for key in ("first_call_s", "one_problem_s", "compile_parts_s"):
         if key in jx:
             row[f"jaxswing_{key}"] = jx[key]
     if "variant" in cas:
@@ -926,9 +951,10 @@ def fmt_row(name, r):
             f"(per core {ratio(r['ratio_per_core_vs_casadi'])})"
         )
     if "jaxswing_first_call_s" in r:
+        parts = ", ".join(f"{k} {v:.2f} s" for k, v in r["jaxswing_compile_parts_s"].items())
         lines.append(
-            f"  first solve_pendulum call in the process {r['jaxswing_first_call_s']:.2f} s; "
-            f"then one problem {ms(r['jaxswing_one_problem_s'])}"
+            f"  first solve_pendulum call in the process {r['jaxswing_first_call_s']:.2f} s "
+            f"(compiling: {parts}); then one problem {ms(r['jaxswing_one_problem_s'])}"
         )
     for label, v in (r.get("casadi_other_variants") or {}).items():
         d = v["max_rel_cost_diff"]
