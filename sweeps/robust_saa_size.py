@@ -1,10 +1,11 @@
 """How far the robust stage's two solvers disagree because of the SAA set's size.
 
-    python sweeps/robust_saa_size.py [--out results] [--subjects 128] [--cells RMS:1.1,...]
+    python sweeps/robust_saa_size.py [--out results] [--subjects 128] [--sampling sobol]
+                                     [--cells RMS:1.1,...]
 
 Re-solves the sample-average problem of the chosen cells of a finished robust stage
 (`--out`'s summary.json) on a larger fixed set of subjects (its own seed, the stage's
-distribution), judges it on the stage's held-out subjects, and prints the gap to Adam's
+distribution, drawn by `--sampling`), judges it on the stage's held-out subjects, and prints the gap to Adam's
 exported design in expected PR (pp) and in the held-out mean of the design loss, beside the
 stage's gap at its own SAA size. Default cells: those the stage reports as not agreeing.
 """
@@ -22,6 +23,7 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--out", default="results")
     p.add_argument("--subjects", type=int, default=128)
+    p.add_argument("--sampling", choices=("random", "sobol"), default="sobol")
     p.add_argument("--cells", default=None, help="NAME:k comma list (default: not agreeing)")
     args = p.parse_args(sys.argv[1:] if argv is None else argv)
     summary = json.loads((Path(args.out) / "summary.json").read_text())
@@ -60,6 +62,7 @@ def main(argv=None):
         objective=e0["objective"],
         spread_scale=e0["spread_scale"],
         saa_subjects=args.subjects,
+        saa_sampling=args.sampling,
     )
     models, _ = calibrate(freqs)
     models = [jax.tree.map(lambda x, i=i: x[i], models) for i in range(len(freqs))]
@@ -68,7 +71,7 @@ def main(argv=None):
     requests = []
     for i in here:
         requests += [
-            (models[i], freqs[i], args.subjects, 26_500 + i),
+            (models[i], freqs[i], args.subjects, 26_500 + i, args.sampling),
             (models[i], freqs[i], e0["n_held_out"], HELD_OUT_SEED + i),
         ]
     pops = design_populations(requests, options.spread_scale)

@@ -194,3 +194,9 @@ def test_acceptance_figures_over_cells():
     assert a["worse_mean_cells"] == ["PKK 120% NF"]
     assert a["max_nominal_subject_loss_pp"] == pytest.approx(3.0)
     assert a["agreeing_cells"] == 1 and a["cells"] == 2
+
+
+def test_options_refuse_an_unknown_saa_sampling():
+    assert rb.RobustOptions().saa_sampling == "sobol"
+    with pytest.raises(ValueError, match="saa_sampling 'lhs'"):
+        rb.RobustOptions(saa_sampling="lhs")

@@ -119,3 +119,32 @@ def test_population_summary_excludes_and_reports():
     mixed = base * (1 + 0.05 * rng.standard_normal(50))
     m = population_summary(mixed, base)
     assert 0.0 < m["share_improved"] < 1.0 and m["p_informative"]
+
+
+def test_sobol_subjects_average_closer_and_random_ones_keep_their_stream():
+    """A Sobol population has the validation's distribution with sample averages of a smooth
+    function far nearer the exact value than independent draws'; the random population is the
+    seeded stream, draw for draw; an unknown sampling is refused by name."""
+    from jaxswing.models import muscle_leg
+    from jaxswing.profiles._validate import SPREADS
+
+    model = muscle_leg()
+    n, sigma = 256, SPREADS["mass"]
+    exact = np.exp(sigma**2 / 2)  # E[exp(σ Z)]: the mean mass factor
+    sobol = perturbed_subjects(model, n, seed=11, sampling="sobol")
+    factor = np.asarray(sobol.leg.mass_kg) / model.leg.mass_kg
+    assert abs(np.mean(factor) - exact) < 1e-4
+    np.testing.assert_allclose(np.std(np.log(factor)), sigma, rtol=0.02)
+    again = perturbed_subjects(model, n, seed=11, sampling="sobol")
+    np.testing.assert_array_equal(np.asarray(again.rf.f_max_n), np.asarray(sobol.rf.f_max_n))
+    errors = []
+    for seed in range(8):
+        random = perturbed_subjects(model, n, seed=seed)
+        f = np.asarray(random.leg.mass_kg) / model.leg.mass_kg
+        if seed == 0:
+            z = np.random.default_rng(0).standard_normal(n)  # the stream's first n draws
+            np.testing.assert_allclose(f, np.exp(sigma * z), rtol=1e-15)
+        errors.append(abs(np.mean(f) - exact))
+    assert np.median(errors) > 10 * abs(np.mean(factor) - exact)
+    with pytest.raises(ValueError, match="sampling 'halton'"):
+        perturbed_subjects(model, 4, sampling="halton")

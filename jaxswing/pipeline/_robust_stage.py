@@ -113,7 +113,7 @@ def run(
     for i, k in enumerate(freqs):
         requests += [
             (models[i], k, n_stream, TRAIN_SEED + i),
-            (models[i], k, options.saa_subjects, SAA_SEED + i),
+            (models[i], k, options.saa_subjects, SAA_SEED + i, options.saa_sampling),
             (models[i], k, n_held_out, HELD_OUT_SEED + i),
         ]
     drawn = design_populations(requests, options.spread_scale)
@@ -190,7 +190,12 @@ def run(
                     "objective": options.objective,
                     "nominal": figs["nominal"],
                     "robust": figs["robust"],
-                    "saa": {**figs["saa"], "params": saa[j]["params"]},
+                    "saa": {
+                        **figs["saa"],
+                        "params": saa[j]["params"],
+                        "subjects": options.saa_subjects,
+                        "sampling": options.saa_sampling,
+                    },
                     "p_value": comparison["p_value"],
                     "comparison": comparison,
                     "optax_vs_saa_pp": gap_pp,
@@ -345,6 +350,7 @@ def _document(name, family, positive_work, k, nf, result, limits, figs, options,
                 "saa": SAA_SEED + i,
                 "held_out": HELD_OUT_SEED + i,
             },
+            "saa_sampling": options.saa_sampling,
             "held_out": figs["robust"],
         },
     )

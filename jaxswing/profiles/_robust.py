@@ -17,10 +17,11 @@ t + E[(L − t)₊]/(1 − α), whose minimum over t is the mean of the worst te
 following the start) with every spread multiplied by `spread_scale` (default `SPREAD_SCALE` = 2:
 the model knows a person less well than the validation's spreads say), each subject then
 recalibrated to the metronome (its own PID gains, `recalibrated_subjects`), those who cannot
-meet the timing dropped as in the validation. Seeds: subject streams are drawn with `numpy.random.default_rng(seed)` inside
+meet the timing dropped as in the validation. Seeds: subjects are drawn inside
 `perturbed_subjects`, seed = `TRAIN_SEED` + frequency index for the stochastic gradient's
-stream, `SAA_SEED` + index for the sample-average set and `HELD_OUT_SEED` + index for the
-held-out judges; the three never overlap, and every family at one frequency sees the same
+stream and `HELD_OUT_SEED` + index for the held-out judges (independent draws,
+`numpy.random.default_rng(seed)`), `SAA_SEED` + index for the sample-average set (a scrambled
+Sobol set by default, `RobustOptions.saa_sampling`); the three never overlap, and every family at one frequency sees the same
 subjects (common random numbers).
 
 **Two solvers that check each other.**
@@ -50,6 +51,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -81,7 +83,7 @@ from ._reoptimise import (
     padded_start,
     shooting_problem,
 )
-from ._validate import SPREADS, perturbed_subjects
+from ._validate import SAMPLINGS, SPREADS, perturbed_subjects
 
 SPREAD_SCALE = 2.0
 ALPHA = 0.9
@@ -101,7 +103,9 @@ class RobustOptions:
     - `learning_rate`, `warmup_steps`, `final_lr_fraction`: the schedule (linear warm-up to
       the peak, cosine decay to `final_lr_fraction` of it), in unconstrained units (a torque
       τ = M·tanh(z) moves by up to M·lr per step near 0, M = 25 N·m).
-    - `saa_subjects`: the sample-average set's size.
+    - `saa_subjects`, `saa_sampling`: the sample-average set's size and how it is drawn
+      (`perturbed_subjects`' `sampling`: a Sobol set spreads its subjects evenly over the
+      distribution, so its average is nearer the population's than an independent draw's).
     - `swing_penalty`: ρ of Adam's augmented Lagrangian for the swing row (per rad²).
     - `average_fraction`: the design is the mean of Adam's iterates over this last share of
       its steps (Polyak–Ruppert tail averaging: the last iterate carries the last minibatches'
@@ -117,6 +121,7 @@ class RobustOptions:
     warmup_steps: int = 10
     final_lr_fraction: float = 0.03
     saa_subjects: int = 64
+    saa_sampling: str = "sobol"
     swing_penalty: float = 100.0
     average_fraction: float = 0.25
     substeps: int = DEFAULT_SUBSTEPS
@@ -124,6 +129,8 @@ class RobustOptions:
     def __post_init__(self):
         if self.objective not in OBJECTIVES:
             raise ValueError(f"objective {self.objective!r}: choose from {OBJECTIVES}")
+        if self.saa_sampling not in SAMPLINGS:
+            raise ValueError(f"saa_sampling {self.saa_sampling!r}: choose from {SAMPLINGS}")
         if (
             self.spread_scale < 0
             or self.steps < 1
@@ -144,11 +151,23 @@ def design_spreads(spread_scale: float = SPREAD_SCALE) -> dict:
 EXTRA_DRAWS = 0.15
 
 
+class PopulationRequest(NamedTuple):
+    """One population of [`design_populations`][]: `n` subjects around the calibrated nominal
+    `model` at `freq_factor`, drawn with `seed` by `sampling` (`perturbed_subjects`)."""
+
+    model: MuscleLeg
+    freq_factor: float
+    n: int
+    seed: int
+    sampling: str = "random"
+
+
 def design_populations(requests, spread_scale: float = SPREAD_SCALE):
     """Populations of the design distribution, all recalibrated in one batched calibration.
 
-    Each request `(model, freq_factor, n, seed)` draws subjects around the calibrated nominal
-    `model` with `perturbed_subjects` (spreads × `spread_scale`, `numpy.random.default_rng(seed)`),
+    Each request, a [`PopulationRequest`][] or a tuple `(model, freq_factor, n, seed[,
+    sampling])`, draws subjects around the calibrated nominal `model` with
+    `perturbed_subjects` (spreads × `spread_scale`, the request's seed and sampling),
     gives each its own PID gains for the metronome at `freq_factor`
     (`_validate.recalibrated_subjects`, as the validation's population), and keeps the first n
     whose unassisted swing meets the timing (`EXTRA_DRAWS` more are drawn for those who do
@@ -161,16 +180,17 @@ def design_populations(requests, spread_scale: float = SPREAD_SCALE):
     from ._validate import recalibrated_subjects
 
     spreads = design_spreads(spread_scale)
+    requests = [PopulationRequest(*r) for r in requests]
     drawn, ks = [], []
-    for model, k, n, seed in requests:
+    for model, k, n, seed, sampling in requests:
         m = n + math.ceil(EXTRA_DRAWS * n) + 4
-        drawn.append(perturbed_subjects(model, m, seed=seed, spreads=spreads))
+        drawn.append(perturbed_subjects(model, m, seed=seed, spreads=spreads, sampling=sampling))
         ks.append(np.full(m, float(k)))
     everyone = jax.tree.map(lambda *xs: jnp.concatenate(xs), *drawn)
     calibrated, meets, _ = recalibrated_subjects(everyone, np.concatenate(ks))
     scales_all = np.asarray(unassisted_scale(calibrated))
     out, start = [], 0
-    for (_, k, n, seed), ki in zip(requests, ks):
+    for (_, k, n, seed, _), ki in zip(requests, ks):
         rows = np.arange(start, start + ki.shape[0])
         start += ki.shape[0]
         keep = rows[meets[rows]][:n]

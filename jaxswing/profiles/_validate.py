@@ -37,6 +37,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import scipy.stats
+import scipy.stats.qmc
 
 from .. import runtime
 from .._float64 import require_float64
@@ -48,8 +49,33 @@ SPREADS = {"mass": 0.10, "f_max": 0.15, "gains": 0.10, "start_angle_deg": 1.0}
 N_SUBJECTS = 100
 
 
+SAMPLINGS = ("random", "sobol")
+# The population's independent standard normals, one per subject each: mass, RF, BF, start
+# angle, kp, ki, kd.
+_N_NORMALS = 7
+
+
+def _standard_normals(n: int, seed: int, sampling: str) -> np.ndarray:
+    """(7, n) standard normals: pseudo-random (`numpy.random.default_rng(seed)`, drawn row by
+    row), or a scrambled Sobol sequence (`scipy.stats.qmc.Sobol`, seed `seed`) mapped through
+    the normal quantile, whose sample averages of smooth functions converge faster."""
+    if sampling == "random":
+        return np.random.default_rng(seed).standard_normal((_N_NORMALS, n))
+    if sampling == "sobol":
+        sobol = scipy.stats.qmc.Sobol(_N_NORMALS, scramble=True, seed=seed)
+        points = sobol.random_base2(max(0, math.ceil(math.log2(max(n, 1)))))[:n]
+        return scipy.stats.norm.ppf(points).T
+    raise ValueError(f"sampling {sampling!r}: choose from {', '.join(SAMPLINGS)}")
+
+
 def perturbed_subjects(
-    model: MuscleLeg, n: int, seed: int = 0, spreads=SPREADS, *, stop_follows_start: bool = True
+    model: MuscleLeg,
+    n: int,
+    seed: int = 0,
+    spreads=SPREADS,
+    *,
+    stop_follows_start: bool = True,
+    sampling: str = "random",
 ) -> MuscleLeg:
     """A batch of `n` perturbed copies of `model` (leaves with a leading axis of size n).
 
@@ -61,25 +87,27 @@ def perturbed_subjects(
     - `stop_follows_start`: move the rear bumper by each subject's start-angle offset, so
       that every subject starts at rest on the stop, never inside it (module docstring).
       `False` keeps the stop where it is (the old, defective population; for comparison).
+    - `sampling`: `"random"` (independent draws) or `"sobol"` (the first n points of a
+      scrambled Sobol sequence: the same distribution, spread more evenly over it).
 
     **Returns:** a batched [`MuscleLeg`][]; the gains are perturbed, not recalibrated (see
     [`recalibrated_subjects`][]).
     """
-    rng = np.random.default_rng(seed)
+    mass, rf_f, bf_f, angle, kp, ki, kd = _standard_normals(n, seed, sampling)
 
-    def factor(sigma):
-        return np.exp(sigma * rng.standard_normal(n))
+    def factor(sigma, normals):
+        return np.exp(sigma * normals)
 
-    leg = dataclasses.replace(model.leg, mass_kg=model.leg.mass_kg * factor(spreads["mass"]))
-    rf = dataclasses.replace(model.rf, f_max_n=model.rf.f_max_n * factor(spreads["f_max"]))
-    bf = dataclasses.replace(model.bf, f_max_n=model.bf.f_max_n * factor(spreads["f_max"]))
+    leg = dataclasses.replace(model.leg, mass_kg=model.leg.mass_kg * factor(spreads["mass"], mass))
+    rf = dataclasses.replace(model.rf, f_max_n=model.rf.f_max_n * factor(spreads["f_max"], rf_f))
+    bf = dataclasses.replace(model.bf, f_max_n=model.bf.f_max_n * factor(spreads["f_max"], bf_f))
     c = model.controller
-    offset = math.radians(spreads["start_angle_deg"]) * rng.standard_normal(n)
+    offset = math.radians(spreads["start_angle_deg"]) * angle
     controller = dataclasses.replace(
         c,
-        kp=c.kp * factor(spreads["gains"]),
-        ki=c.ki * factor(spreads["gains"]),
-        kd=c.kd * factor(spreads["gains"]),
+        kp=c.kp * factor(spreads["gains"], kp),
+        ki=c.ki * factor(spreads["gains"], ki),
+        kd=c.kd * factor(spreads["gains"], kd),
         theta0_rad=c.theta0_rad + offset,
     )
     bumpers = model.bumpers
