@@ -21,8 +21,8 @@ meet the timing dropped as in the validation. Seeds: subjects are drawn inside
 `perturbed_subjects`, seed = `TRAIN_SEED` + frequency index for the stochastic gradient's
 stream and `HELD_OUT_SEED` + index for the held-out judges (independent draws,
 `numpy.random.default_rng(seed)`), `SAA_SEED` + index for the sample-average set (a scrambled
-Sobol set by default, `RobustOptions.saa_sampling`); the three never overlap, and every family at one frequency sees the same
-subjects (common random numbers).
+Sobol set by default, `RobustOptions.saa_sampling`); the three never overlap, and every
+family at one frequency sees the same subjects (common random numbers).
 
 **Two solvers that check each other.**
 
@@ -101,8 +101,8 @@ class RobustOptions:
     - `spread_scale`: multiplies every spread of the validation's population.
     - `steps`, `batch`: Adam steps and fresh subjects per step.
     - `learning_rate`, `warmup_steps`, `final_lr_fraction`: the schedule (linear warm-up to
-      the peak, cosine decay to `final_lr_fraction` of it), in unconstrained units (a torque
-      τ = M·tanh(z) moves by up to M·lr per step near 0, M = 25 N·m).
+      the peak, cosine decay to `final_lr_fraction` of it), in Adam's variables (a torque, in
+      units of the motor limit M, moves by about M·lr per step; `_adam_params`).
     - `saa_subjects`, `saa_sampling`: the sample-average set's size and how it is drawn
       (`perturbed_subjects`' `sampling`: a Sobol set spreads its subjects evenly over the
       distribution, so its average is nearer the population's than an independent draw's).
