@@ -5,9 +5,10 @@
 
 Re-solves the sample-average problem of the chosen cells of a finished robust stage
 (`--out`'s summary.json) on a larger fixed set of subjects (its own seed, the stage's
-distribution, drawn by `--sampling`), judges it on the stage's held-out subjects, and prints the gap to Adam's
-exported design in expected PR (pp) and in the held-out mean of the design loss, beside the
-stage's gap at its own SAA size. Default cells: those the stage reports as not agreeing.
+distribution, drawn by `--sampling`), judges it on the stage's held-out subjects, and prints
+the gap to Adam's exported design in expected PR (pp) and in the held-out mean of the design
+loss, beside the stage's gap at its own SAA size. Default cells: those the stage reports as
+not agreeing.
 """
 
 from __future__ import annotations
@@ -71,7 +72,7 @@ def main(argv=None):
     requests = []
     for i in here:
         requests += [
-            (models[i], freqs[i], args.subjects, 26_500 + i, args.sampling),
+            (models[i], freqs[i], options.saa_subjects, 26_500 + i, options.saa_sampling),
             (models[i], freqs[i], e0["n_held_out"], HELD_OUT_SEED + i),
         ]
     pops = design_populations(requests, options.spread_scale)
