@@ -27,7 +27,11 @@ def main(argv=None):
     p.add_argument("--sampling", choices=("random", "sobol"), default="sobol")
     p.add_argument("--cells", default=None, help="NAME:k comma list (default: not agreeing)")
     args = p.parse_args(sys.argv[1:] if argv is None else argv)
-    summary = json.loads((Path(args.out) / "summary.json").read_text())
+    path = Path(args.out) / "summary.json"
+    if not path.is_file():
+        print(f"error: {path} not found: run the robust stage into --out first", file=sys.stderr)
+        return 2
+    summary = json.loads(path.read_text())
     entries = summary.get("robust")
     if not entries:
         print(f"error: no robust stage results in {args.out}/summary.json", file=sys.stderr)
