@@ -81,23 +81,46 @@ def blend(sim, pr_i, g, target):
     return f_of(0.5 * (lo + hi)), rho(0.5 * (lo + hi))
 
 
-def run_one(hilo, strategy, u, sim, f, seed, trials):
-    opt = hilo.Optimiser(strategy, u, sim, seed=seed)
-    rng = np.random.default_rng(10_000 + seed)
-    regret, ask_s = [], []
-    best = f.min()
-    rec_s = 0.0
-    for _ in range(trials):
-        # A proposal's time: the model fitted to the trials so far (which `recommend` does
-        # first, after the previous tell) plus the acquisition.
-        t = time.perf_counter()
-        i = opt.ask()
-        ask_s.append(time.perf_counter() - t + rec_s)
-        opt.tell(i, f[i] + NOISE * rng.standard_normal())
-        t = time.perf_counter()
-        regret.append(f[opt.recommend()] - best)
-        rec_s = time.perf_counter() - t
-    return np.asarray(regret), ask_s
+def run_cell(hilo, strategy, u, sim, responses, seeds, trials):
+    """Every (person, seed) run of one strategy on one cell, stepped together: at each trial
+    all runs ask at once (`ask_all`: the BO runs' GPs fitted and scored as one batch), then
+    each measures its person and is told.
+
+    **Returns:** `(regret, step_s)`: regret (runs, trials) of the recommendation after each
+    trial, and the seconds of each trial's asks and recommendations, all runs together.
+    """
+    runs = [(f, seed) for f in responses for seed in range(seeds)]
+    opts = [hilo.Optimiser(strategy, u, sim, seed=seed) for _, seed in runs]
+    rngs = [np.random.default_rng(10_000 + seed) for _, seed in runs]
+    regret = np.empty((len(runs), trials))
+    step_s = []
+    for t in range(trials):
+        start = time.perf_counter()
+        asked = hilo.ask_all(opts)
+        for opt, rng, (f, _), i in zip(opts, rngs, runs, asked):
+            opt.tell(i, f[i] + NOISE * rng.standard_normal())
+        recommended = hilo.recommend_all(opts)
+        step_s.append(time.perf_counter() - start)
+        for k, ((f, _), i) in enumerate(zip(runs, recommended)):
+            regret[k, t] = f[i] - f.min()
+    return regret, step_s
+
+
+def single_proposal_s(hilo, u, sim, f, trials, repeats=3):
+    """Seconds of one `bo-prior` proposal alone, as on the rig (one run, its model refitted
+    after a tell): the median of `repeats` proposals after `trials` random trials, past one
+    that compiles."""
+    opt = hilo.Optimiser("bo-prior", u, sim, seed=0)
+    rng = np.random.default_rng(0)
+    order = rng.permutation(len(u))
+    times = []
+    for k, i in enumerate(order[: trials + repeats + 1]):
+        opt.tell(int(i), f[i] + NOISE * rng.standard_normal())
+        if k >= trials:
+            start = time.perf_counter()
+            opt.ask()
+            times.append(time.perf_counter() - start)
+    return float(np.median(times[1:]))
 
 
 def summarise(regrets, trials):
@@ -172,7 +195,7 @@ def main(argv=None) -> int:
     people = perturbed_subjects(nominal, args.people, seed=2026)
     subjects = jax.tree.map(lambda a, b: np.concatenate([np.asarray(a)[None], b]), nominal, people)
     sim_s = time.perf_counter() - start
-    rows, ask_s, achieved = [], [], []
+    rows, achieved, single_s, batched_s = [], [], [], []
     for family in FAMILIES:
         u = hilo.design(hilo.n_dims(family), args.design, seed=0)
         t = time.perf_counter()
@@ -180,29 +203,32 @@ def main(argv=None) -> int:
         sim_s += time.perf_counter() - t
         sim = pr[0]
         for target in MISMATCH:
-            per_strategy = {s: [] for s in strategies}
+            responses = []
             for person in range(args.people):
                 g = smooth_random_function(u, seed=1000 * person + 7)
                 f, rho = blend(sim, pr[1 + person], g, target)
                 achieved.append(abs(rho - target))
-                for strategy in strategies:
-                    for seed in range(args.seeds):
-                        regret, a = run_one(hilo, strategy, u, sim, f, seed, args.trials)
-                        per_strategy[strategy].append(regret)
-                        if strategy.startswith("bo"):
-                            ask_s += a[1:]
+                responses.append(f)
             for strategy in strategies:
+                regret, step_s = run_cell(
+                    hilo, strategy, u, sim, responses, args.seeds, args.trials
+                )
+                if strategy.startswith("bo"):
+                    # Past the first step (which compiles), per run and proposal.
+                    batched_s += [t / len(regret) for t in step_s[1:]]
                 rows.append(
                     {
                         "strategy": strategy,
                         "family": family.upper(),
                         "mismatch_spearman": target,
-                        **summarise(per_strategy[strategy], args.trials),
+                        **summarise(regret, args.trials),
                         "people": args.people,
                         "seeds": args.seeds,
                     }
                 )
             print(f"hilo_benchmark: {family} {target:+g} done", file=sys.stderr, flush=True)
+        if any(s.startswith("bo") for s in strategies):
+            single_s.append(single_proposal_s(hilo, u, sim, responses[0], args.trials - 4))
     doc = {
         "schema": "jaxswing.hilo_benchmark/1",
         "synthetic": True,
@@ -213,7 +239,10 @@ def main(argv=None) -> int:
         "max_spearman_error": float(max(achieved)),
         "results": rows,
         "timing_s": {"total": time.perf_counter() - start, "simulation": sim_s},
-        "seconds_per_proposal": float(np.median(ask_s)) if ask_s else None,
+        # One proposal alone, as on the rig (the slowest family's), and the benchmark's
+        # amortised cost of one when all runs of a cell ask together.
+        "seconds_per_proposal": max(single_s) if single_s else None,
+        "seconds_per_proposal_batched": float(np.median(batched_s)) if batched_s else None,
     }
     if args.json:
         print(json.dumps(doc))

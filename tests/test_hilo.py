@@ -67,6 +67,53 @@ def test_a_helpful_prior_is_learned_and_a_misleading_one_is_not_followed():
     assert misleading.rho < 0.1
 
 
+def test_closed_form_likelihood_gradient_equals_autodiff_of_tinygp():
+    import jax
+
+    from jaxswing.hilo import _gp
+
+    rng = np.random.default_rng(5)
+    for rows, d, n in [(16, 3, 11), (8, 6, 8)]:
+        X = rng.uniform(size=(rows, d))
+        y, s = 0.05 * rng.standard_normal((2, rows))
+        mask = np.arange(rows) < n
+        theta = 0.4 * rng.standard_normal(d + 4)
+        value, grad = _gp._nll_value_and_grad(theta, X, y, s, mask)
+        ref_value, ref_grad = jax.value_and_grad(_gp._neg_log_likelihood)(theta, X, y, s, mask)
+        assert abs(value - ref_value) < 1e-10
+        assert abs(_gp._nll_value(theta, X, y, s, mask) - ref_value) < 1e-10
+        np.testing.assert_allclose(grad, ref_grad, rtol=1e-7, atol=1e-9)
+
+
+def test_many_runs_at_once_equal_each_run_alone():
+    rng = np.random.default_rng(6)
+    family, n = "dismm", 128
+    u, prior = _synthetic_prior(family, n)
+    opts = [hilo.Optimiser(s, u, prior, seed=k) for k, s in enumerate(["bo-prior", "bo"] * 3)]
+    opts.append(hilo.Optimiser("cma", u, prior, seed=9))
+    # Two lengths of run: each (strategy, length) group of two or one is fitted as one batch.
+    for k, opt in enumerate(opts):
+        for i in rng.choice(n, size=4 + (k % 4) // 2, replace=False):
+            opt.tell(int(i), prior[i] + 0.05 * rng.standard_normal())
+    together = hilo.ask_all(opts)
+    recommended = hilo.recommend_all(opts)
+    alone = []
+    for opt in opts:
+        copy = hilo.Optimiser(opt.strategy, u, prior, seed=opt.seed)
+        for i, c in zip(opt.indices, opt.costs):
+            copy.tell(i, c)
+        alone.append(
+            (copy.ask(), copy.recommend(), copy.model() if opt.strategy != "cma" else None)
+        )
+    assert together == [a for a, _, _ in alone]
+    assert recommended == [r for _, r, _ in alone]
+    for opt, (_, _, fit) in zip(opts, alone):
+        if fit is not None:
+            np.testing.assert_allclose(
+                opt.model().neg_log_likelihood, fit.neg_log_likelihood, rtol=1e-9
+            )
+
+
 @pytest.mark.parametrize("family", ["rms", "pkk", "dismm"])
 @pytest.mark.parametrize("positive_work", [False, True])
 def test_every_cube_point_is_a_feasible_profile(family, positive_work):

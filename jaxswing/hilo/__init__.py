@@ -20,7 +20,16 @@ from ._state import (
     record_trial,
     save_state,
 )
-from ._strategies import HILO_BOUNDS, STRATEGIES, Optimiser, design, n_dims, to_params
+from ._strategies import (
+    HILO_BOUNDS,
+    STRATEGIES,
+    Optimiser,
+    ask_all,
+    design,
+    n_dims,
+    recommend_all,
+    to_params,
+)
 
 __all__ = [
     "HILO_BOUNDS",
@@ -29,6 +38,7 @@ __all__ = [
     "GPFit",
     "Optimiser",
     "StateError",
+    "ask_all",
     "design",
     "fit_gp",
     "load_state",
@@ -38,6 +48,7 @@ __all__ = [
     "optimiser_of",
     "params_at",
     "posterior",
+    "recommend_all",
     "record_trial",
     "save_state",
     "simulation_prior",

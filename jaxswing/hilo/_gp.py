@@ -3,15 +3,19 @@ as its prior mean, and the noisy expected improvement that picks the next trial.
 
 The model: cost(u) = a + ρ·s(u) + g(u) + ε, with g ~ GP(0, σ²·Matérn-5/2 with one length
 scale per parameter), ε ~ N(0, σ_n²), s(u) the simulation's prediction at u. All of
-(σ, ℓ₁…ℓ_d, σ_n, a, ρ) are fitted to the trials by maximum likelihood (L-BFGS-B from three
-starts, exact gradients through tinygp's Cholesky), every time a proposal is asked for.
+(σ, ℓ₁…ℓ_d, σ_n, a, ρ) are fitted to the trials by maximum likelihood (L-BFGS from three
+starts, `MAX_ITER` iterations each, the gradient in closed form, the bounds by a sigmoid
+change of variables), every time a proposal is asked for.
 ρ ≥ 0: a simulation that ranks profiles against the person's measurements gets ρ → 0 and the
 model falls back to the GP alone, rather than following it. Fixing ρ = 0 (`use_prior=False`)
 gives the plain BO model with a constant mean a.
 
-Observations are padded to `N_MAX` rows (padding: huge noise, zero residual, so it adds a
-constant to the likelihood and nothing to the posterior): one compiled program serves every
-session length, which is what keeps a proposal under a second.
+Observations are padded to one of `PAD_ROWS` rows (padding: huge noise, zero residual, so it
+adds a constant to the likelihood and nothing to the posterior): a few compiled programs
+serve every session length, which is what keeps a proposal under a second. Every function
+has a many-runs twin (`fit_gps`, `posteriors`, `noisy_expected_improvements`): one program
+`vmap`ped over runs that hold the same number of trials, which is how the benchmark runs
+its thousands of searches; the one-run functions are that program on a batch of one.
 
 Noisy EI (Letham et al. 2019, "Constrained Bayesian optimization with noisy experiments"):
 draw S joint samples of the noise-free cost at the observed points from the posterior; for
@@ -27,14 +31,17 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 import numpy as np
-import scipy.optimize
 import tinygp
 
-N_MAX = 64
+# Trials are padded to the smallest of these row counts that holds them.
+PAD_ROWS = (8, 16, 32, 64)
 PAD_NOISE = 1e8
 JITTER = 1e-8
 N_EI_SAMPLES = 64
 MAX_ITER = 40
+LBFGS_MEMORY = 6
+LINE_STEPS = (1.0, 0.5, 0.2, 0.05)
+CHUNK_RUNS = 32
 # Bounds of the hyperparameters, costs in fractions (0.05 = 5 percentage points), the
 # parameters on the unit cube.
 BOUNDS = {
@@ -80,19 +87,229 @@ def _neg_log_likelihood(theta, X, y, s, mask):
     return -gp.log_probability(resid) - pad_const
 
 
-_nll_and_grad = jax.jit(jax.value_and_grad(_neg_log_likelihood))
+_SQRT5 = float(np.sqrt(5.0))
 
 
-def _pad(X, y, s):
+def _matern52(log_amp, log_ell, X):
+    """`_kernel`'s matrix on `X`, written out with the pieces its gradient reuses: the
+    scaled points Z, the distances r, e^{−√5 r}, and K."""
+    Z = X * jnp.exp(-log_ell)
+    sq = jnp.sum(Z * Z, axis=1)
+    r2 = jnp.maximum(sq[:, None] + sq[None, :] - 2 * Z @ Z.T, 0.0)
+    r = jnp.sqrt(r2 + 1e-300)  # r = 0 on the diagonal, where √ has no derivative
+    decay = jnp.exp(-_SQRT5 * r)
+    return Z, r, decay, jnp.exp(2 * log_amp) * (1 + _SQRT5 * r + 5.0 / 3.0 * r * r) * decay
+
+
+def _nll_value_and_grad(theta, X, y, s, mask):
+    """`_neg_log_likelihood` and its gradient, the gradient in closed form:
+    ∂/∂θ = Σᵢⱼ Wᵢⱼ ∂Kᵢⱼ/∂θ with W = ½(K⁻¹ − ααᵀ), α = K⁻¹r (and −Σα, −Σαs for a, ρ).
+
+    Reverse mode through a batch of Cholesky factorisations cost 8× the value; this costs
+    about 3× (tests/test_hilo.py checks it against `jax.grad` of the tinygp likelihood).
+    """
     n, d = X.shape
-    if n > N_MAX:
-        raise ValueError(f"the GP holds at most {N_MAX} trials, got {n}")
-    Xp = np.full((N_MAX, d), 0.5)
-    Xp[:n] = X
-    yp, sp = np.zeros(N_MAX), np.zeros(N_MAX)
-    yp[:n], sp[:n] = y, s
-    mask = np.arange(N_MAX) < n
-    return jnp.asarray(Xp), jnp.asarray(yp), jnp.asarray(sp), jnp.asarray(mask)
+    log_amp, log_ell, log_noise, a, rho = _unpack(theta, d)
+    Z, r, decay, K_f = _matern52(log_amp, log_ell, X)
+    amp2 = jnp.exp(2 * log_amp)
+    noise2 = jnp.exp(2 * log_noise)
+    L = jnp.linalg.cholesky(K_f + jnp.diag(jnp.where(mask, noise2, PAD_NOISE)))
+    L_inv = jax.scipy.linalg.solve_triangular(L, jnp.eye(n), lower=True)
+    K_inv = L_inv.T @ L_inv
+    resid = jnp.where(mask, y - a - rho * s, 0.0)
+    alpha = K_inv @ resid
+    value = (
+        0.5 * resid @ alpha
+        + jnp.sum(jnp.log(jnp.diag(L)))
+        + 0.5 * jnp.sum(mask) * jnp.log(2 * jnp.pi)
+        - 0.5 * jnp.sum(~mask) * jnp.log(PAD_NOISE)
+    )
+    W = 0.5 * (K_inv - jnp.outer(alpha, alpha))
+    # ∂K/∂log ℓₖ = σ²·(5/3)(1 + √5 r)e^{−√5 r}·(zᵢₖ − zⱼₖ)²; the sum over i, j of C·(zᵢₖ − zⱼₖ)²
+    # is 2(Σᵢ zᵢₖ² Σⱼ Cᵢⱼ − (ZᵀCZ)ₖₖ) for a symmetric C.
+    C = W * amp2 * (5.0 / 3.0) * (1 + _SQRT5 * r) * decay
+    g_ell = 2 * (
+        jnp.sum(Z * Z * jnp.sum(C, axis=1)[:, None], axis=0) - jnp.sum(Z * (C @ Z), axis=0)
+    )
+    grad = jnp.concatenate(
+        [
+            jnp.sum(W * 2 * K_f)[None],
+            g_ell,
+            jnp.sum(jnp.diag(W) * jnp.where(mask, 2 * noise2, 0.0))[None],
+            -jnp.sum(alpha)[None],
+            -jnp.sum(alpha * s)[None],
+        ]
+    )
+    return value, grad
+
+
+def _nll_value(theta, X, y, s, mask):
+    log_amp, log_ell, log_noise, a, rho = _unpack(theta, X.shape[1])
+    K_f = _matern52(log_amp, log_ell, X)[3]
+    diag = jnp.where(mask, jnp.exp(2 * log_noise), PAD_NOISE)
+    L = jnp.linalg.cholesky(K_f + jnp.diag(diag))
+    resid = jnp.where(mask, y - a - rho * s, 0.0)
+    z = jax.scipy.linalg.solve_triangular(L, resid, lower=True)
+    return (
+        0.5 * z @ z
+        + jnp.sum(jnp.log(jnp.diag(L)))
+        + 0.5 * jnp.sum(mask) * jnp.log(2 * jnp.pi)
+        - 0.5 * jnp.sum(~mask) * jnp.log(PAD_NOISE)
+    )
+
+
+def _lbfgs(value_and_grad, value, z0):
+    """Minimise from `z0` by L-BFGS (memory `LBFGS_MEMORY`) for `MAX_ITER` iterations, each
+    line search trying the steps `LINE_STEPS` side by side and keeping the lowest value.
+
+    A fixed amount of work per iteration is what lets many fits run as one `vmap`: a
+    sequential line search (scipy's, optax's zoom) makes every fit in a batch wait for the
+    longest one.
+    """
+    p = z0.shape[0]
+    steps = jnp.asarray(LINE_STEPS)
+
+    def direction(g, S, Y):
+        # Two-loop recursion; row 0 is the newest pair, an empty row (zeros) drops out.
+        sy = jnp.sum(S * Y, axis=1)
+        inv = jnp.where(sy > 0, 1.0 / jnp.where(sy > 0, sy, 1.0), 0.0)
+        q, alphas = g, []
+        for i in range(LBFGS_MEMORY):
+            alpha = inv[i] * S[i] @ q
+            q = q - alpha * Y[i]
+            alphas.append(alpha)
+        yy = Y[0] @ Y[0]
+        gamma = jnp.where(sy[0] > 0, sy[0] / jnp.where(yy > 0, yy, 1.0), 0.0)
+        # No pair yet: a first step of unit length in z.
+        gamma = jnp.where(gamma > 0, gamma, 1.0 / jnp.maximum(jnp.linalg.norm(g), 1e-12))
+        r = gamma * q
+        for i in reversed(range(LBFGS_MEMORY)):
+            r = r + S[i] * (alphas[i] - inv[i] * Y[i] @ r)
+        return -r
+
+    def step(carry, _):
+        z, f, g, S, Y = carry
+        dz = direction(g, S, Y)
+        dz = jnp.where(g @ dz < 0, dz, -g / jnp.maximum(jnp.linalg.norm(g), 1e-12))
+        trial = jax.vmap(lambda t: value(z + t * dz))(steps)
+        trial = jnp.where(jnp.isfinite(trial), trial, jnp.inf)
+        best = jnp.argmin(trial)
+        moved = trial[best] < f
+        z_new = jnp.where(moved, z + steps[best] * dz, z)
+        f_new, g_new = value_and_grad(z_new)
+        s_k, y_k = z_new - z, g_new - g
+        keep = moved & (s_k @ y_k > 1e-12)
+        S = jnp.where(keep, jnp.concatenate([s_k[None], S[:-1]]), S)
+        Y = jnp.where(keep, jnp.concatenate([y_k[None], Y[:-1]]), Y)
+        return (z_new, jnp.where(moved, f_new, f), jnp.where(moved, g_new, g), S, Y), None
+
+    f0, g0 = value_and_grad(z0)
+    memory = jnp.zeros((LBFGS_MEMORY, p))
+    (z, f, _, _, _), _ = jax.lax.scan(step, (z0, f0, g0, memory, memory), None, length=MAX_ITER)
+    return z, f
+
+
+def _fit_padded(starts, X, y, s, mask, lo, hi):
+    """The best of L-BFGS runs from each row of `starts` (in z: θ = lo + (hi − lo)·σ(z),
+    which keeps every θ inside its bounds; lo = hi pins one, as ρ = 0 does)."""
+
+    def theta_of(z):
+        return lo + (hi - lo) * jax.nn.sigmoid(z)
+
+    def value_and_grad(z):
+        v, g = _nll_value_and_grad(theta_of(z), X, y, s, mask)
+        sig = jax.nn.sigmoid(z)
+        v = jnp.where(jnp.isfinite(v), v, jnp.inf)
+        return v, jnp.where(jnp.isfinite(g), g * (hi - lo) * sig * (1 - sig), 0.0)
+
+    def value(z):
+        return _nll_value(theta_of(z), X, y, s, mask)
+
+    z, f = jax.vmap(lambda z0: _lbfgs(value_and_grad, value, z0))(starts)
+    best = jnp.argmin(f)
+    return theta_of(z[best]), f[best]
+
+
+_fit_batch = jax.jit(jax.vmap(_fit_padded, in_axes=(0, 0, 0, 0, 0, None, None)))
+
+
+def _rows(n: int) -> int:
+    """Rows the trials are padded to: the smallest of `PAD_ROWS` that holds `n` (one compiled
+    program per size, and a short session does not pay for the longest's matrices)."""
+    for rows in PAD_ROWS:
+        if n <= rows:
+            return rows
+    raise ValueError(f"the GP holds at most {PAD_ROWS[-1]} trials, got {n}")
+
+
+def _pad_runs(X, y, s):
+    """Runs' trials (runs, n, …) padded to `_rows(n)` rows (padding: the cube's centre, zero
+    cost, and a mask that gives it `PAD_NOISE`)."""
+    runs, n, d = X.shape
+    rows = _rows(n)
+    Xp = np.full((runs, rows, d), 0.5)
+    Xp[:, :n] = X
+    yp, sp = np.zeros((runs, rows)), np.zeros((runs, rows))
+    yp[:, :n], sp[:, :n] = y, s
+    mask = np.broadcast_to(np.arange(rows) < n, (runs, rows))
+    return Xp, yp, sp, mask
+
+
+def _bounds(d: int, use_prior: bool) -> tuple[np.ndarray, np.ndarray]:
+    rows = (
+        [BOUNDS["log_amp"]]
+        + [BOUNDS["log_ell"]] * d
+        + [BOUNDS["log_noise"], BOUNDS["a"], BOUNDS["rho"] if use_prior else (0.0, 0.0)]
+    )
+    return np.array([b[0] for b in rows]), np.array([b[1] for b in rows])
+
+
+def _starts(y, d, use_prior, seed, warm):
+    """Short and long length scales and the last fit (else a random draw), in z: the
+    likelihood of a few trials has local optima (a wiggly fit that interpolates, a smooth one
+    that explains them)."""
+    lo, hi = _bounds(d, use_prior)
+    n = len(y)
+    spread = float(np.std(y)) if n > 1 else 0.05
+
+    def start_at(ell):
+        return np.array(
+            [np.log(max(spread, 0.01))]
+            + [np.log(ell)] * d
+            + [np.log(0.05), float(np.mean(y)), 1.0 if use_prior else 0.0]
+        )
+
+    if warm is not None and len(warm.length_scales) == d:
+        third = np.asarray(_theta(warm))
+    else:
+        rng = np.random.default_rng(seed)
+        third = np.array([rng.uniform(a, b) for a, b in zip(lo, hi)])
+    theta = np.stack([start_at(0.2), start_at(1.0), third])
+    width = np.where(hi > lo, hi - lo, 1.0)
+    frac = np.clip((theta - lo) / width, 1e-3, 1 - 1e-3)
+    return np.log(frac / (1 - frac))
+
+
+def fit_gps(X, y, s=None, use_prior=True, seeds=0, warm=None) -> list[GPFit]:
+    """Maximum-likelihood hyperparameters of many runs at once, in one `vmap`ped program:
+    each run is fitted exactly as [`fit_gp`][] fits it alone.
+
+    **Arguments:** `X` (runs, n, d), `y` (runs, n), `s` (runs, n) or None, `seeds` an int or
+    one per run, `warm` None or one [`GPFit`][] (or None) per run; every run holds the same
+    number n of trials.
+
+    **Returns:** one [`GPFit`][] per run.
+    """
+    X, y = np.asarray(X, float), np.asarray(y, float)
+    runs, n, d = X.shape
+    s = np.zeros((runs, n)) if s is None or not use_prior else np.asarray(s, float)
+    seeds = np.broadcast_to(np.asarray(seeds), (runs,))
+    warm = [None] * runs if warm is None else warm
+    Xp, yp, sp, mask = _pad_runs(X, y, s)
+    starts = np.stack([_starts(y[i], d, use_prior, int(seeds[i]), warm[i]) for i in range(runs)])
+    lo, hi = _bounds(d, use_prior)
+    theta, nll = _in_chunks(lambda *a: _fit_batch(*a, lo, hi), starts, Xp, yp, sp, mask)
+    return [_fit_of(theta[i], nll[i], d) for i in range(runs)]
 
 
 def fit_gp(X, y, s=None, use_prior=True, seed=0, warm: GPFit | None = None) -> GPFit:
@@ -108,56 +325,20 @@ def fit_gp(X, y, s=None, use_prior=True, seed=0, warm: GPFit | None = None) -> G
 
     **Returns:** a [`GPFit`][].
     """
-    X, y = np.asarray(X, float), np.asarray(y, float)
-    n, d = X.shape
-    s = np.zeros(n) if s is None or not use_prior else np.asarray(s, float)
-    Xp, yp, sp, mask = _pad(X, y, s)
-    bounds = (
-        [BOUNDS["log_amp"]]
-        + [BOUNDS["log_ell"]] * d
-        + [BOUNDS["log_noise"], BOUNDS["a"], BOUNDS["rho"] if use_prior else (0.0, 0.0)]
-    )
-    spread = float(np.std(y)) if n > 1 else 0.05
+    s = None if s is None else np.asarray(s, float)[None]
+    return fit_gps(
+        np.asarray(X, float)[None], np.asarray(y, float)[None], s, use_prior, seed, [warm]
+    )[0]
 
-    def start_at(ell):
-        return np.array(
-            [np.log(max(spread, 0.01))]
-            + [np.log(ell)] * d
-            + [np.log(0.05), float(np.mean(y)), 1.0 if use_prior else 0.0]
-        )
 
-    rng = np.random.default_rng(seed)
-    if warm is not None and len(warm.length_scales) == d:
-        third = np.asarray(_theta(warm))
-    else:
-        third = np.array([rng.uniform(lo, hi) for lo, hi in bounds])
-    best = None
-    # Short and long length scales and the last fit (else a random draw): the likelihood of a
-    # few trials has local optima (a wiggly fit that interpolates, a smooth one that explains
-    # them). Each start's iterations are capped so that a proposal stays under a second.
-    for start in (start_at(0.2), start_at(1.0), third):
-        start = np.clip(start, [b[0] for b in bounds], [b[1] for b in bounds])
-
-        def fun(theta):
-            v, g = _nll_and_grad(jnp.asarray(theta), Xp, yp, sp, mask)
-            v, g = float(v), np.asarray(g, dtype=float)
-            if not np.isfinite(v):
-                return 1e10, np.zeros_like(g)
-            return v, g
-
-        res = scipy.optimize.minimize(
-            fun, start, jac=True, method="L-BFGS-B", bounds=bounds, options={"maxiter": MAX_ITER}
-        )
-        if best is None or res.fun < best.fun:
-            best = res
-    theta = best.x
+def _fit_of(theta, nll, d) -> GPFit:
     return GPFit(
         amp=float(np.exp(theta[0])),
         length_scales=tuple(float(v) for v in np.exp(theta[1 : 1 + d])),
         noise=float(np.exp(theta[1 + d])),
         a=float(theta[2 + d]),
         rho=float(theta[3 + d]),
-        neg_log_likelihood=float(best.fun),
+        neg_log_likelihood=float(nll),
     )
 
 
@@ -167,7 +348,6 @@ def _theta(fit: GPFit):
     )
 
 
-@jax.jit
 def _posterior(theta, X, y, s, mask, Xc, sc):
     d = X.shape[1]
     log_amp, log_ell, log_noise, a, rho = _unpack(theta, d)
@@ -178,18 +358,70 @@ def _posterior(theta, X, y, s, mask, Xc, sc):
     return a + rho * sc + cond.loc, cond.variance
 
 
+# Runs batched; candidates (and their simulation predictions) one per run.
+_posterior_batch = jax.jit(jax.vmap(_posterior))
+
+
+def _in_chunks(program, *arrays):
+    """`program` over the runs (leading axis) of `arrays`, `CHUNK_RUNS` at a time, the last
+    chunk padded with copies of its first run: one compiled shape for any number of runs.
+    (On this project's 2-core machine, a process on both cores stalled inside XLA's CPU
+    runtime on the EI program from about 56 runs in one call, and on 500 runs in chunks
+    too; pinned to one core it ran. docs/hilo.md, "Benchmark".)"""
+    runs = arrays[0].shape[0]
+    size = min(runs, CHUNK_RUNS)
+    parts = []
+    for start in range(0, runs, size):
+        chunk = [np.asarray(a[start : start + size]) for a in arrays]
+        short = size - chunk[0].shape[0]
+        if short:
+            chunk = [np.concatenate([c, np.repeat(c[:1], short, axis=0)]) for c in chunk]
+        keep = size - short
+        parts.append(jax.tree.map(lambda x, keep=keep: x[:keep], jax.device_get(program(*chunk))))
+    return jax.tree.map(lambda *xs: np.concatenate(xs), *parts)
+
+
+def _inputs(fits, X, y, s, Xc, sc):
+    X, y = np.asarray(X, float), np.asarray(y, float)
+    runs, n, _ = X.shape
+    s = np.zeros((runs, n)) if s is None else np.asarray(s, float)
+    Xc = np.broadcast_to(np.asarray(Xc, float), (runs, *np.shape(Xc)[-2:]))
+    sc = (
+        np.zeros(Xc.shape[:2])
+        if sc is None
+        else np.broadcast_to(np.asarray(sc, float), Xc.shape[:2])
+    )
+    theta = np.stack([_theta(f) for f in fits])
+    return (theta, *_pad_runs(X, y, s), Xc, sc)
+
+
+def posteriors(fits, X, y, s, Xc, sc):
+    """[`posterior`][] of many runs at once: `fits` one per run, `X` (runs, n, d), `y` and
+    `s` (runs, n) (`s` None when no run uses the prior), `Xc` (m, d) or (runs, m, d), `sc`
+    alike or None.
+
+    **Returns:** `(mean, sd)`, two (runs, m) numpy arrays.
+    """
+    mean, var = _in_chunks(_posterior_batch, *_inputs(fits, X, y, s, Xc, sc))
+    return mean, np.sqrt(np.maximum(var, 0.0))
+
+
 def posterior(fit: GPFit, X, y, s, Xc, sc):
     """Posterior mean and standard deviation of the noise-free cost at `Xc` (m, d), whose
     simulation predictions are `sc` (m,) (ignored when ρ = 0).
 
     **Returns:** `(mean, sd)`, two (m,) numpy arrays.
     """
-    X, y = np.asarray(X, float), np.asarray(y, float)
-    s = np.zeros(len(y)) if s is None else np.asarray(s, float)
-    sc = np.zeros(len(Xc)) if sc is None else np.asarray(sc, float)
-    Xp, yp, sp, mask = _pad(X, y, s)
-    mean, var = _posterior(_theta(fit), Xp, yp, sp, mask, jnp.asarray(Xc), jnp.asarray(sc))
-    return np.asarray(mean), np.sqrt(np.maximum(np.asarray(var), 0.0))
+    mean, sd = posteriors([fit], *_one_run(X, y, s), Xc, sc)
+    return mean[0], sd[0]
+
+
+def _one_run(X, y, s):
+    return (
+        np.asarray(X, float)[None],
+        np.asarray(y, float)[None],
+        None if s is None else np.asarray(s, float)[None],
+    )
 
 
 def _ei(mu, sd, best):
@@ -197,7 +429,6 @@ def _ei(mu, sd, best):
     return sd * (z * jax.scipy.stats.norm.cdf(z) + jax.scipy.stats.norm.pdf(z))
 
 
-@jax.jit
 def _noisy_ei(theta, X, y, s, mask, Xc, sc, normals):
     d = X.shape[1]
     log_amp, log_ell, log_noise, a, rho = _unpack(theta, d)
@@ -214,7 +445,7 @@ def _noisy_ei(theta, X, y, s, mask, Xc, sc, normals):
     K = kernel(X, X) + jnp.diag(jnp.where(mask, JITTER * jnp.exp(2 * log_amp), PAD_NOISE))
     Kc = kernel(Xc, X)
     L = jnp.linalg.cholesky(K)
-    A = jax.scipy.linalg.cho_solve((L, True), Kc.T).T  # (m, N_MAX)
+    A = jax.scipy.linalg.cho_solve((L, True), Kc.T).T  # (m, rows)
     var_c = jnp.exp(2 * log_amp) - jnp.sum(A * Kc, axis=1)
     sd_c = jnp.sqrt(jnp.maximum(var_c, 1e-12))
     prior_c = a + rho * sc
@@ -224,17 +455,26 @@ def _noisy_ei(theta, X, y, s, mask, Xc, sc, normals):
     return jnp.mean(_ei(mu_c, sd_c[None, :], best[:, None]), axis=0)
 
 
+_noisy_ei_batch = jax.jit(jax.vmap(_noisy_ei))
+
+
+def noisy_expected_improvements(fits, X, y, s, Xc, sc, seeds):
+    """[`noisy_expected_improvement`][] of many runs at once (shapes as [`posteriors`][];
+    `seeds` one per run).
+
+    **Returns:** (runs, m) numpy array, ≥ 0.
+    """
+    theta, Xp, yp, sp, mask, Xc, sc = _inputs(fits, X, y, s, Xc, sc)
+    rows = mask.shape[1]
+    normals = np.stack(
+        [np.random.default_rng(seed).standard_normal((N_EI_SAMPLES, rows)) for seed in seeds]
+    )
+    return _in_chunks(_noisy_ei_batch, theta, Xp, yp, sp, mask, Xc, sc, normals)
+
+
 def noisy_expected_improvement(fit: GPFit, X, y, s, Xc, sc, seed=0):
     """Noisy EI (module docstring) of each candidate in `Xc` (m, d), for minimisation.
 
     **Returns:** (m,) numpy array, ≥ 0.
     """
-    X, y = np.asarray(X, float), np.asarray(y, float)
-    s = np.zeros(len(y)) if s is None else np.asarray(s, float)
-    sc = np.zeros(len(Xc)) if sc is None else np.asarray(sc, float)
-    Xp, yp, sp, mask = _pad(X, y, s)
-    normals = np.random.default_rng(seed).standard_normal((N_EI_SAMPLES, N_MAX))
-    ei = _noisy_ei(
-        _theta(fit), Xp, yp, sp, mask, jnp.asarray(Xc), jnp.asarray(sc), jnp.asarray(normals)
-    )
-    return np.asarray(ei)
+    return noisy_expected_improvements([fit], *_one_run(X, y, s), Xc, sc, [seed])[0]

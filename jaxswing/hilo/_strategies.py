@@ -36,7 +36,7 @@ import numpy as np
 import scipy.stats.qmc
 
 from ..profiles import FamilyBounds
-from ._gp import fit_gp, noisy_expected_improvement, posterior
+from ._gp import fit_gps, noisy_expected_improvements, posterior, posteriors
 
 STRATEGIES = ("bo-prior", "bo", "cma", "random")
 N_INIT_BO = 3
@@ -152,6 +152,10 @@ class Optimiser:
     # --- ask / tell ---------------------------------------------------------------------
     def ask(self) -> int:
         """The design index of the next trial."""
+        return ask_all([self])[0]
+
+    def _ask_without_model(self) -> int | None:
+        """The next index where no GP is needed for it, else None."""
         n = len(self.indices)
         if self.strategy == "random":
             return int(self.order[n % len(self.order)])
@@ -161,11 +165,7 @@ class Optimiser:
             return int(np.argmin(self.prior))
         if self.strategy == "bo" and n < N_INIT_BO:
             return int(self.order[n])
-        fit = self.model()
-        ei = noisy_expected_improvement(
-            fit, self.X, self.y, self._s_obs, self.candidates, self._s_all, seed=self.seed + n
-        )
-        return int(np.argmax(ei))
+        return None
 
     def tell(self, index: int, cost: float) -> None:
         """Record the measured cost of the trial at design index `index`."""
@@ -204,12 +204,7 @@ class Optimiser:
         """The GP fitted to the trials so far (bo strategies), cached until the next tell."""
         if self.strategy not in ("bo", "bo-prior"):
             raise ValueError(f"{self.strategy} has no GP model")
-        if self._fit is None:
-            # No warm start from the previous fit: a resumed run has none, and must propose
-            # exactly what the uninterrupted one would.
-            self._fit = fit_gp(
-                self.X, self.y, self._s_obs, self.strategy == "bo-prior", seed=self.seed
-            )
+        _fit_all([self])
         return self._fit
 
     def predict(self, Xc, sc=None):
@@ -219,11 +214,88 @@ class Optimiser:
 
     def recommend(self) -> int:
         """The design index recommended now (module docstring); needs one trial at least."""
-        if not self.indices:
+        return recommend_all([self])[0]
+
+
+def _groups(optimisers, members):
+    """`members` (indices into `optimisers`) grouped by what one batched GP call needs in
+    common: the strategy (with or without the prior), the number of trials, the design's shape."""
+    groups: dict[tuple, list[int]] = {}
+    for k in members:
+        opt = optimisers[k]
+        key = (opt.strategy, len(opt.indices), opt.candidates.shape)
+        groups.setdefault(key, []).append(k)
+    return groups.values()
+
+
+def _stacked(opts):
+    X = np.stack([o.X for o in opts])
+    y = np.stack([o.y for o in opts])
+    s = None if opts[0].strategy != "bo-prior" else np.stack([o._s_obs for o in opts])
+    return X, y, s
+
+
+def _fit_all(optimisers) -> None:
+    """Fit every BO optimiser's GP that is not cached, one `vmap`ped fit per group.
+
+    No warm start from the previous fit: a resumed run has none, and must propose exactly
+    what the uninterrupted one would.
+    """
+    todo = [k for k, o in enumerate(optimisers) if o._fit is None]
+    for members in _groups(optimisers, todo):
+        opts = [optimisers[k] for k in members]
+        fits = fit_gps(*_stacked(opts), opts[0].strategy == "bo-prior", [o.seed for o in opts])
+        for opt, fit in zip(opts, fits):
+            opt._fit = fit
+
+
+def ask_all(optimisers) -> list[int]:
+    """Every optimiser's next design index (as each one's `ask` would give it), the BO ones
+    fitted and scored together: one program per group of runs with the same strategy and
+    number of trials, which is how the benchmark runs thousands of searches."""
+    out = [opt._ask_without_model() for opt in optimisers]
+    need = [k for k, i in enumerate(out) if i is None]
+    _fit_all([optimisers[k] for k in need])
+    for members in _groups(optimisers, need):
+        opts = [optimisers[k] for k in members]
+        ei = noisy_expected_improvements(
+            [o._fit for o in opts],
+            *_stacked(opts),
+            np.stack([o.candidates for o in opts]),
+            None if opts[0].strategy != "bo-prior" else np.stack([o.prior for o in opts]),
+            [o.seed + len(o.indices) for o in opts],
+        )
+        for k, e in zip(members, ei):
+            out[k] = int(np.argmax(e))
+    return out
+
+
+def recommend_all(optimisers) -> list[int]:
+    """Every optimiser's recommended design index (as each one's `recommend` would give it),
+    the BO ones' posterior means computed together."""
+    out: list[int | None] = []
+    for opt in optimisers:
+        if not opt.indices:
             raise ValueError("nothing to recommend before the first trial")
-        if self.strategy == "cma":
-            return self._nearest(np.asarray(self._es.result.xfavorite))
-        if self.strategy == "random" or len(self.indices) < 2:
-            return self.indices[int(np.argmin(self.costs))]
-        mean, _ = self.predict(self.X, self._s_obs)
-        return self.indices[int(np.argmin(mean))]
+        if opt.strategy == "cma":
+            out.append(opt._nearest(np.asarray(opt._es.result.xfavorite)))
+        elif opt.strategy == "random" or len(opt.indices) < 2:
+            out.append(opt.indices[int(np.argmin(opt.costs))])
+        else:
+            out.append(None)
+    need = [k for k, i in enumerate(out) if i is None]
+    _fit_all([optimisers[k] for k in need])
+    for members in _groups(optimisers, need):
+        opts = [optimisers[k] for k in members]
+        # The mean on the whole design, read at the trials: the design's shape is fixed, the
+        # trials' grows by one per proposal and would compile a program each time.
+        mean, _ = posteriors(
+            [o._fit for o in opts],
+            *_stacked(opts),
+            np.stack([o.candidates for o in opts]),
+            None if opts[0].strategy != "bo-prior" else np.stack([o.prior for o in opts]),
+        )
+        for k, o, m in zip(members, opts, mean):
+            observed = np.asarray(o.indices)
+            out[k] = int(observed[np.argmin(m[observed])])
+    return out
