@@ -77,6 +77,8 @@ def _unpack(theta, d):
 
 
 def _neg_log_likelihood(theta, X, y, s, mask):
+    # The likelihood as tinygp computes it: the reference the closed-form fit
+    # (`_nll_value_and_grad`) is checked against in tests/test_hilo.py.
     d = X.shape[1]
     log_amp, log_ell, log_noise, a, rho = _unpack(theta, d)
     resid = jnp.where(mask, y - a - rho * s, 0.0)
