@@ -103,6 +103,17 @@ def _matern52(log_amp, log_ell, X):
     return Z, r, decay, jnp.exp(2 * log_amp) * (1 + _SQRT5 * r + 5.0 / 3.0 * r * r) * decay
 
 
+def _gaussian_nll(quadratic, L, mask):
+    """−log N(r; 0, K) from rᵀK⁻¹r and K's Cholesky factor, less the padding rows' constant
+    share (as `_neg_log_likelihood` removes it)."""
+    return (
+        0.5 * quadratic
+        + jnp.sum(jnp.log(jnp.diag(L)))
+        + 0.5 * jnp.sum(mask) * jnp.log(2 * jnp.pi)
+        - 0.5 * jnp.sum(~mask) * jnp.log(PAD_NOISE)
+    )
+
+
 def _nll_value_and_grad(theta, X, y, s, mask):
     """`_neg_log_likelihood` and its gradient, the gradient in closed form:
     ∂/∂θ = Σᵢⱼ Wᵢⱼ ∂Kᵢⱼ/∂θ with W = ½(K⁻¹ − ααᵀ), α = K⁻¹r (and −Σα, −Σαs for a, ρ).
@@ -120,12 +131,7 @@ def _nll_value_and_grad(theta, X, y, s, mask):
     K_inv = L_inv.T @ L_inv
     resid = jnp.where(mask, y - a - rho * s, 0.0)
     alpha = K_inv @ resid
-    value = (
-        0.5 * resid @ alpha
-        + jnp.sum(jnp.log(jnp.diag(L)))
-        + 0.5 * jnp.sum(mask) * jnp.log(2 * jnp.pi)
-        - 0.5 * jnp.sum(~mask) * jnp.log(PAD_NOISE)
-    )
+    value = _gaussian_nll(resid @ alpha, L, mask)
     W = 0.5 * (K_inv - jnp.outer(alpha, alpha))
     # ∂K/∂log ℓₖ = σ²·(5/3)(1 + √5 r)e^{−√5 r}·(zᵢₖ − zⱼₖ)²; the sum over i, j of C·(zᵢₖ − zⱼₖ)²
     # is 2(Σᵢ zᵢₖ² Σⱼ Cᵢⱼ − (ZᵀCZ)ₖₖ) for a symmetric C.
@@ -152,12 +158,7 @@ def _nll_value(theta, X, y, s, mask):
     L = jnp.linalg.cholesky(K_f + jnp.diag(diag))
     resid = jnp.where(mask, y - a - rho * s, 0.0)
     z = jax.scipy.linalg.solve_triangular(L, resid, lower=True)
-    return (
-        0.5 * z @ z
-        + jnp.sum(jnp.log(jnp.diag(L)))
-        + 0.5 * jnp.sum(mask) * jnp.log(2 * jnp.pi)
-        - 0.5 * jnp.sum(~mask) * jnp.log(PAD_NOISE)
-    )
+    return _gaussian_nll(z @ z, L, mask)
 
 
 def _lbfgs(value_and_grad, value, z0):
