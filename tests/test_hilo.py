@@ -56,15 +56,40 @@ def test_rho_zero_ignores_the_prior():
     assert np.max(np.abs(mc - ma)) > 0.1
 
 
-def test_a_helpful_prior_is_learned_and_a_misleading_one_is_not_followed():
+def test_rho_is_learned_with_its_sign_and_an_unrelated_prior_gets_none():
     rng = np.random.default_rng(4)
     X = rng.uniform(size=(20, 2))
     truth = _quadratic(X, np.array([0.6, 0.4]))
     y = truth + 0.02 * rng.standard_normal(20)
     helpful = hilo.fit_gp(X, y, truth, use_prior=True)
     misleading = hilo.fit_gp(X, y, -truth, use_prior=True)
+    unrelated = hilo.fit_gp(X, y, truth.std() * rng.standard_normal(20), use_prior=True)
     assert helpful.rho > 0.7
-    assert misleading.rho < 0.1
+    assert misleading.rho < -0.7
+    assert abs(unrelated.rho) < 0.2
+
+
+def test_bo_prior_opens_at_the_simulation_optimum_then_as_bo_does():
+    from jaxswing.hilo._strategies import N_INIT_BO
+
+    u = hilo.design(3, 64, seed=0)
+    prior = np.random.default_rng(6).standard_normal(64)
+    bo = hilo.Optimiser("bo", u, seed=3)
+    bo_opening = []
+    for _ in range(N_INIT_BO):
+        bo_opening.append(bo.ask())
+        bo.tell(bo_opening[-1], 0.0)
+    # The simulation's optimum is also bo's second trial: it must not be played twice.
+    prior[bo_opening[1]] = -10.0
+    opt = hilo.Optimiser("bo-prior", u, prior, seed=3)
+    asked = []
+    for _ in range(N_INIT_BO + 2):
+        asked.append(opt.ask())
+        opt.tell(asked[-1], float(prior[asked[-1]]))
+    assert asked[0] == bo_opening[1]
+    rest = [int(i) for i in bo.order if i != bo_opening[1]][:N_INIT_BO]
+    assert asked[1 : 1 + N_INIT_BO] == rest
+    assert rest[:2] == [bo_opening[0], bo_opening[2]]
 
 
 def test_closed_form_likelihood_gradient_equals_autodiff_of_tinygp():

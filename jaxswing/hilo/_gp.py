@@ -6,9 +6,11 @@ scale per parameter), ε ~ N(0, σ_n²), s(u) the simulation's prediction at u. 
 (σ, ℓ₁…ℓ_d, σ_n, a, ρ) are fitted to the trials by maximum likelihood (L-BFGS from three
 starts, `MAX_ITER` iterations each, the gradient in closed form, the bounds by a sigmoid
 change of variables), every time a proposal is asked for.
-ρ ≥ 0: a simulation that ranks profiles against the person's measurements gets ρ → 0 and the
-model falls back to the GP alone, rather than following it. Fixing ρ = 0 (`use_prior=False`)
-gives the plain BO model with a constant mean a.
+ρ is a regression coefficient with either sign, as in Kennedy and O'Hagan's (2000) model of a
+cheap code beneath an expensive one: a simulation unrelated to the person's measurements gets
+ρ → 0 and the model falls back to the GP alone, and one that ranks profiles the wrong way
+round gets ρ < 0, which is what the measurements say about it, rather than being followed.
+Fixing ρ = 0 (`use_prior=False`) gives the plain BO model with a constant mean a.
 
 Observations are padded to one of `PAD_ROWS` rows (padding: huge noise, zero residual, so it
 adds a constant to the likelihood and nothing to the posterior): a few compiled programs
@@ -49,7 +51,7 @@ BOUNDS = {
     "log_ell": (np.log(0.03), np.log(3.0)),
     "log_noise": (np.log(0.002), np.log(0.3)),
     "a": (-2.0, 2.0),
-    "rho": (0.0, 3.0),
+    "rho": (-3.0, 3.0),
 }
 
 

@@ -15,8 +15,11 @@ nearest design point (its cost is told back for the sample).
 
 **Strategies.**
 
-- `bo-prior`: the first trial is the simulation's optimum (argmin s over the design); then
-  noisy EI under the GP with prior mean a + ρ·s (`_gp`).
+- `bo-prior`: the first trial is the simulation's optimum (argmin s over the design), the
+  next `N_INIT_BO` are `bo`'s opening; then noisy EI under the GP with prior mean a + ρ·s
+  (`_gp`). The opening spreads the first trials over the cube whatever s says, so that ρ is
+  learned from trials the simulation did not choose: trials that all follow s sit where s is
+  lowest, and say little about how the person's cost changes with s.
 - `bo`: the first `N_INIT_BO` trials are design points in a seeded random order; then noisy
   EI under the GP with a constant mean.
 - `cma`: CMA-ES (`cma`) started at the simulation's optimum, σ₀ = `CMA_SIGMA0` of the cube,
@@ -161,11 +164,19 @@ class Optimiser:
             return int(self.order[n % len(self.order)])
         if self.strategy == "cma":
             return self._nearest(self._cma_next())
-        if self.strategy == "bo-prior" and n == 0:
-            return int(np.argmin(self.prior))
-        if self.strategy == "bo" and n < N_INIT_BO:
-            return int(self.order[n])
+        opening = self._opening()
+        if n < len(opening):
+            return opening[n]
         return None
+
+    def _opening(self) -> list[int]:
+        """The BO strategies' first trials, chosen before any model (module docstring)."""
+        if self.strategy == "bo":
+            return [int(i) for i in self.order[:N_INIT_BO]]
+        if self.strategy == "bo-prior":
+            best = int(np.argmin(self.prior))
+            return [best] + [int(i) for i in self.order if i != best][:N_INIT_BO]
+        return []
 
     def tell(self, index: int, cost: float) -> None:
         """Record the measured cost of the trial at design index `index`."""
