@@ -110,6 +110,50 @@ def test_closed_form_likelihood_gradient_equals_autodiff_of_tinygp():
         np.testing.assert_allclose(grad, ref_grad, rtol=1e-7, atol=1e-9)
 
 
+def _noisy_sphere(noise, seed):
+    rng = np.random.default_rng(seed)
+    return lambda x: float(np.sum((np.asarray(x) - 0.3) ** 2) + noise * rng.standard_normal())
+
+
+@pytest.mark.parametrize("noise", [0.0, 1.0])
+def test_cma_noise_handling_one_trial_at_a_time_equals_cmas_own_loop(noise):
+    from jaxswing.hilo._cma import NoisyCMA
+
+    x0, generations = np.full(3, 0.6), 10
+    # cma's documented loop: the handler re-evaluates through the function itself.
+    ref, f_ref = NoisyCMA(x0, seed=5), _noisy_sphere(noise, 0)
+    for _ in range(generations):
+        X = ref.es.ask()
+        fit = [float(np.median([f_ref(x) for _ in range(int(ref.noise.evaluations))])) for x in X]
+        ref.es.tell(X, fit)
+        ref.es.sigma *= ref.noise(X, fit, f_ref, ref.es.ask)
+    # One trial per ask/tell, as on the rig, told the same stream of costs.
+    opt, f = NoisyCMA(x0, seed=5), _noisy_sphere(noise, 0)
+    while opt.es.countiter < generations or opt._queue:
+        opt.tell(f(opt.ask()))
+    np.testing.assert_allclose(opt.es.mean, ref.es.mean, rtol=1e-12)
+    assert opt.es.sigma == pytest.approx(ref.es.sigma, rel=1e-12)
+    assert opt.noise.evaluations == ref.noise.evaluations
+    # The handler acts: pure noise raises the evaluations per fitness, none leaves them at 1.
+    assert (ref.noise.evaluations > 1.5) == (noise > 0)
+
+
+def test_cma_replays_a_generation_s_samples_after_telling_it():
+    from jaxswing.hilo._cma import CMA_REEVALUATIONS, NoisyCMA
+
+    opt = NoisyCMA(np.full(4, 0.5), seed=1)
+    f = _noisy_sphere(0.05, 1)
+    generation = []
+    for _ in range(opt.es.popsize):
+        generation.append(opt.ask())
+        opt.tell(f(generation[-1]))
+    assert opt.es.countiter == 1
+    again = [opt.ask()]
+    opt.tell(f(again[0]))
+    again += [opt.ask() for _ in range(CMA_REEVALUATIONS - 1)]
+    assert all(any(np.array_equal(x, g) for g in generation) for x in again)
+
+
 def test_many_runs_at_once_equal_each_run_alone():
     rng = np.random.default_rng(6)
     family, n = "dismm", 128

@@ -23,7 +23,8 @@ nearest design point (its cost is told back for the sample).
 - `bo`: the first `N_INIT_BO` trials are design points in a seeded random order; then noisy
   EI under the GP with a constant mean.
 - `cma`: CMA-ES (`cma`) started at the simulation's optimum, σ₀ = `CMA_SIGMA0` of the cube,
-  default population size, bounded to the cube.
+  default population size, bounded to the cube, with cma's noise handling (`_cma`): a
+  generation's trials, then two of its samples played again.
 - `random`: design points in a seeded random order.
 
 The recommendation after any number of trials: for `bo`/`bo-prior` the trial with the
@@ -33,17 +34,15 @@ for `random` the trial with the lowest measured cost.
 
 from __future__ import annotations
 
-import warnings
-
 import numpy as np
 import scipy.stats.qmc
 
 from ..profiles import FamilyBounds
+from ._cma import NoisyCMA
 from ._gp import fit_gps, noisy_expected_improvements, posterior, posteriors
 
 STRATEGIES = ("bo-prior", "bo", "cma", "random")
 N_INIT_BO = 3
-CMA_SIGMA0 = 0.25
 # A person-facing search stays at assistance levels a wearer tolerates: ±10 N·m, inside the
 # motor's 25 N·m and the bridge's torque caps.
 HILO_BOUNDS = FamilyBounds(max_torque_nm=10.0)
@@ -117,38 +116,11 @@ class Optimiser:
         self.costs: list[float] = []
         self.order = np.random.default_rng(self.seed).permutation(len(self.candidates))
         self._fit = None
-        self._es = None
-        self._pending: list[np.ndarray] = []  # CMA samples of this generation not yet told
-        self._told: list[tuple[np.ndarray, float]] = []
+        self._cma = None
         if strategy == "cma":
-            self._start_cma()
+            self._cma = NoisyCMA(self.candidates[int(np.argmin(self.prior))], self.seed + 1)
 
     # --- CMA-ES -------------------------------------------------------------------------
-    def _start_cma(self):
-        import cma
-
-        x0 = self.candidates[int(np.argmin(self.prior))]
-        # cma draws from numpy's global generator, which another optimiser (or anything
-        # else) reseeds or advances; its own generator keeps a run reproducible.
-        rng = np.random.default_rng(self.seed + 1)
-        opts = {
-            "seed": self.seed + 1,
-            "bounds": [0.0, 1.0],
-            "verbose": -9,
-            "randn": lambda lam, n: rng.standard_normal((lam, n)),
-        }
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            self._es = cma.CMAEvolutionStrategy(x0, CMA_SIGMA0, opts)
-        self._generation: list[np.ndarray] = []
-
-    def _cma_next(self) -> np.ndarray:
-        if not self._pending:
-            self._generation = [np.asarray(x) for x in self._es.ask()]
-            self._pending = list(self._generation)
-            self._told = []
-        return self._pending[0]
-
     def _nearest(self, x) -> int:
         return int(np.argmin(np.sum((self.candidates - x) ** 2, axis=1)))
 
@@ -163,7 +135,7 @@ class Optimiser:
         if self.strategy == "random":
             return int(self.order[n % len(self.order)])
         if self.strategy == "cma":
-            return self._nearest(self._cma_next())
+            return self._nearest(self._cma.ask())
         opening = self._opening()
         if n < len(opening):
             return opening[n]
@@ -187,12 +159,7 @@ class Optimiser:
         self.costs.append(cost)
         self._fit = None
         if self.strategy == "cma":
-            x = self._cma_next()
-            self._pending.pop(0)
-            self._told.append((x, cost))
-            if not self._pending:
-                xs, fs = zip(*self._told)
-                self._es.tell(list(xs), list(fs))
+            self._cma.tell(cost)
 
     # --- the model ----------------------------------------------------------------------
     @property
@@ -289,7 +256,7 @@ def recommend_all(optimisers) -> list[int]:
         if not opt.indices:
             raise ValueError("nothing to recommend before the first trial")
         if opt.strategy == "cma":
-            out.append(opt._nearest(np.asarray(opt._es.result.xfavorite)))
+            out.append(opt._nearest(opt._cma.favourite()))
         elif opt.strategy == "random" or len(opt.indices) < 2:
             out.append(opt.indices[int(np.argmin(opt.costs))])
         else:
