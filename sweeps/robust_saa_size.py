@@ -1,14 +1,17 @@
 """How far the robust stage's two solvers disagree because of the SAA set's size.
 
     python sweeps/robust_saa_size.py [--out results] [--subjects 128] [--sampling sobol]
-                                     [--cells RMS:1.1,...]
+                                     [--cells RMS:1.1,...] [--stage-set] [--start adam]
 
 Re-solves the sample-average problem of the chosen cells of a finished robust stage
 (`--out`'s summary.json) on a larger fixed set of subjects (its own seed, the stage's
 distribution, drawn by `--sampling`), judges it on the stage's held-out subjects, and prints
 the gap to Adam's exported design in expected PR (pp) and in the held-out mean of the design
 loss, beside the stage's gap at its own SAA size. Default cells: those the stage reports as
-not agreeing.
+not agreeing. `--stage-set` re-solves on the stage's own SAA set instead (its seed, size and
+sampling), `--start adam` starts the solve at Adam's design instead of the nominal one; both
+designs' mean L on the set and their swing-row margins (mean end angle − (mean θT − margin))
+on the set and on the held-out subjects are printed too.
 """
 
 from __future__ import annotations
@@ -26,6 +29,8 @@ def main(argv=None):
     p.add_argument("--subjects", type=int, default=128)
     p.add_argument("--sampling", choices=("random", "sobol"), default="sobol")
     p.add_argument("--cells", default=None, help="NAME:k comma list (default: not agreeing)")
+    p.add_argument("--stage-set", action="store_true", help="the stage's own SAA set")
+    p.add_argument("--start", choices=("nominal", "adam"), default="nominal")
     args = p.parse_args(sys.argv[1:] if argv is None else argv)
     path = Path(args.out) / "summary.json"
     if not path.is_file():
@@ -38,21 +43,27 @@ def main(argv=None):
         return 2
 
     import dataclasses
+    import math
 
     import jax
+    import jax.numpy as jnp
     import numpy as np
 
     jax.config.update("jax_enable_x64", True)
-    from jaxswing.problems import DEFAULT_W, calibrate
+    from jaxswing.problems import DEFAULT_W, SWING_MARGIN_DEG, calibrate
     from jaxswing.profiles import (
         HELD_OUT_SEED,
+        SAA_SEED,
         RobustOptions,
         design_populations,
         params_from_dict,
         population_losses,
         population_rms_bio_torque,
         saa_reoptimise,
+        subject_losses,
     )
+    from jaxswing.profiles._reoptimise import onehot
+    from jaxswing.profiles._robust import _all_free
 
     if args.cells:
         wanted = {(n, float(k)) for n, k in (c.split(":") for c in args.cells.split(","))}
@@ -61,14 +72,18 @@ def main(argv=None):
         cells = [e for e in entries if not e["converged"]]
     freqs = sorted({e["freq_factor"] for e in summary["robust"]})
     nominal = {(e["name"], e["freq_factor"]): e for e in summary["profiles"]}
+    robust = {(e["name"], e["freq_factor"]): e for e in summary["robust"]}
     e0 = cells[0]
     options = dataclasses.replace(
-        RobustOptions(),
-        objective=e0["objective"],
-        spread_scale=e0["spread_scale"],
-        saa_subjects=args.subjects,
-        saa_sampling=args.sampling,
+        RobustOptions(), objective=e0["objective"], spread_scale=e0["spread_scale"]
     )
+    if args.stage_set:
+        set_seed = SAA_SEED
+    else:
+        set_seed = 26_500
+        options = dataclasses.replace(
+            options, saa_subjects=args.subjects, saa_sampling=args.sampling
+        )
     models, _ = calibrate(freqs)
     models = [jax.tree.map(lambda x, i=i: x[i], models) for i in range(len(freqs))]
     here = sorted({freqs.index(e["freq_factor"]) for e in cells})
@@ -76,26 +91,43 @@ def main(argv=None):
     requests = []
     for i in here:
         requests += [
-            (models[i], freqs[i], options.saa_subjects, 26_500 + i, options.saa_sampling),
+            (models[i], freqs[i], options.saa_subjects, set_seed + i, options.saa_sampling),
             (models[i], freqs[i], e0["n_held_out"], HELD_OUT_SEED + i),
         ]
     pops = design_populations(requests, options.spread_scale)
     drawn = {i: (pops[2 * j], pops[2 * j + 1]) for j, i in enumerate(here)}
     t0 = time.perf_counter()
     fams = [e["family"] for e in cells]
+    start_of = nominal if args.start == "nominal" else robust
     starts = [
-        np.asarray(params_from_dict(e["family"], nominal[(e["name"], e["freq_factor"])]["params"]))
+        np.asarray(params_from_dict(e["family"], start_of[(e["name"], e["freq_factor"])]["params"]))
         for e in cells
     ]
     sets = [drawn[freqs.index(e["freq_factor"])][0] for e in cells]
     pws = [e["positive_work"] for e in cells]
     saa = saa_reoptimise(sets, fams, starts, pws, DEFAULT_W, options)
-    print(f"SAA on {args.subjects} subjects: {time.perf_counter() - t0:.0f} s")
-    print("cell | stage gap (pp) | gap at this size (pp) | L Adam − L SAA (%) | SAA converged")
+    print(f"SAA on {options.saa_subjects} subjects: {time.perf_counter() - t0:.0f} s")
+
+    def margin_deg(subjects, scales, f, vec):
+        """The swing row's margin of a design on a set: mean θ(T) − (mean θT − margin)."""
+        _, theta_end = subject_losses(
+            _all_free(f, vec), jnp.asarray(onehot(f)), subjects, scales, DEFAULT_W
+        )
+        target = jnp.mean(subjects.controller.thetaT_rad) - math.radians(SWING_MARGIN_DEG)
+        return math.degrees(float(jnp.mean(theta_end) - target))
+
+    print(
+        "cell | stage gap (pp) | gap here (pp) | L Adam − L SAA held out (%) | SAA converged"
+        " | set L Adam, SAA | swing margin Adam, SAA: set, held out (deg)"
+    )
     for e, r in zip(cells, saa):
-        held = drawn[freqs.index(e["freq_factor"])][1]
+        saa_set, held = drawn[freqs.index(e["freq_factor"])]
         f = e["family"]
         adam = np.asarray(params_from_dict(f, e["params"]))
+        set_loss = population_losses(*saa_set, [f, f], [adam, r["params_vec"]], DEFAULT_W)
+        margins = [
+            margin_deg(*pop, f, vec) for pop in (saa_set, held) for vec in (adam, r["params_vec"])
+        ]
         rms = np.asarray(
             population_rms_bio_torque(held[0], ["rms", f, f], [np.zeros(4), adam, r["params_vec"]])
         )
@@ -105,7 +137,8 @@ def main(argv=None):
         dl = 100 * (loss[0].mean() / loss[1].mean() - 1)
         print(
             f"{e['name']} {e['freq_factor']:g} | {e['optax_vs_saa_pp']:+.2f} | {gap:+.2f} "
-            f"| {dl:+.3f} | {r['converged']}"
+            f"| {dl:+.3f} | {r['converged']} | {set_loss[0].mean():.6f}, {set_loss[1].mean():.6f}"
+            f" | {margins[0]:+.4f}, {margins[1]:+.4f}; {margins[2]:+.4f}, {margins[3]:+.4f}"
         )
     return 0
 
