@@ -43,27 +43,22 @@ def main(argv=None):
         return 2
 
     import dataclasses
-    import math
 
     import jax
-    import jax.numpy as jnp
     import numpy as np
 
     jax.config.update("jax_enable_x64", True)
-    from jaxswing.problems import DEFAULT_W, SWING_MARGIN_DEG, calibrate
+    from jaxswing.problems import DEFAULT_W, calibrate
     from jaxswing.profiles import (
         HELD_OUT_SEED,
         SAA_SEED,
         RobustOptions,
         design_populations,
         params_from_dict,
-        population_losses,
         population_rms_bio_torque,
+        population_terms,
         saa_reoptimise,
-        subject_losses,
     )
-    from jaxswing.profiles._reoptimise import onehot
-    from jaxswing.profiles._robust import _all_free
 
     if args.cells:
         wanted = {(n, float(k)) for n, k in (c.split(":") for c in args.cells.split(","))}
@@ -108,14 +103,6 @@ def main(argv=None):
     saa = saa_reoptimise(sets, fams, starts, pws, DEFAULT_W, options)
     print(f"SAA on {options.saa_subjects} subjects: {time.perf_counter() - t0:.0f} s")
 
-    def margin_deg(subjects, scales, f, vec):
-        """The swing row's margin of a design on a set: mean θ(T) − (mean θT − margin)."""
-        _, theta_end = subject_losses(
-            _all_free(f, vec), jnp.asarray(onehot(f)), subjects, scales, DEFAULT_W
-        )
-        target = jnp.mean(subjects.controller.thetaT_rad) - math.radians(SWING_MARGIN_DEG)
-        return math.degrees(float(jnp.mean(theta_end) - target))
-
     print(
         "cell | stage gap (pp) | gap here (pp) | L Adam − L SAA held out (%) | SAA converged"
         " | set L Adam, SAA | swing margin Adam, SAA: set, held out (deg)"
@@ -124,15 +111,15 @@ def main(argv=None):
         saa_set, held = drawn[freqs.index(e["freq_factor"])]
         f = e["family"]
         adam = np.asarray(params_from_dict(f, e["params"]))
-        set_loss = population_losses(*saa_set, [f, f], [adam, r["params_vec"]], DEFAULT_W)
-        margins = [
-            margin_deg(*pop, f, vec) for pop in (saa_set, held) for vec in (adam, r["params_vec"])
-        ]
+        set_loss, set_margin = population_terms(
+            *saa_set, [f, f], [adam, r["params_vec"]], DEFAULT_W
+        )
+        loss, held_margin = population_terms(*held, [f, f], [adam, r["params_vec"]], DEFAULT_W)
+        margins = np.degrees(np.concatenate([set_margin, held_margin]))
         rms = np.asarray(
             population_rms_bio_torque(held[0], ["rms", f, f], [np.zeros(4), adam, r["params_vec"]])
         )
         pr = (rms[:, 1:] - rms[:, :1]) / rms[:, :1]
-        loss = population_losses(*held, [f, f], [adam, r["params_vec"]], DEFAULT_W)
         gap = 100 * (pr[:, 0].mean() - pr[:, 1].mean())
         dl = 100 * (loss[0].mean() / loss[1].mean() - 1)
         print(

@@ -234,6 +234,15 @@ def subject_losses(params, family_onehot, subjects, scales, w, substeps=DEFAULT_
     return jax.vmap(one)(subjects, scales)
 
 
+def _swing_margin_rad(theta_end_rad, subjects):
+    """The swing row's margin on a set of subjects: the mean end angle − (mean θT −
+    `SWING_MARGIN_DEG`); a design is feasible where it is ≥ 0."""
+    from ..problems import SWING_MARGIN_DEG
+
+    target = jnp.mean(subjects.controller.thetaT_rad) - math.radians(SWING_MARGIN_DEG)
+    return jnp.mean(theta_end_rad) - target
+
+
 def risk(losses, t, objective: str, alpha: float = ALPHA):
     """The design objective of a sample of losses: their mean, or Rockafellar–Uryasev's
     t + mean((L − t)₊)/(1 − α), whose minimum over t is the CVaR at α."""
@@ -315,8 +324,6 @@ def adam_program(options: RobustOptions):
     η_k the schedule's fraction of its peak (dual steps shrink with the primal ones, so that λ
     averages the minibatches' noise). Every cell of a block runs the same number of steps, so
     the block is one `vmap`. The returned u and t are the tail averages (`average_fraction`)."""
-    from ..problems import SWING_MARGIN_DEG
-
     o = options
     schedule = optax.warmup_cosine_decay_schedule(
         init_value=0.0,
@@ -337,8 +344,7 @@ def adam_program(options: RobustOptions):
             losses, theta_end = subject_losses(
                 params, cell.family_onehot, subjects, scales, cell.w, o.substeps
             )
-            target = jnp.mean(subjects.controller.thetaT_rad) - math.radians(SWING_MARGIN_DEG)
-            g = jnp.mean(theta_end) - target
+            g = _swing_margin_rad(theta_end, subjects)
             penalty = 0.5 * rho * jnp.maximum(0.0, lam / rho - g) ** 2
             return risk(losses, t, o.objective) + penalty, g
 
@@ -606,21 +612,30 @@ def population_losses(subjects, scales, families, params_vecs, w, substeps=DEFAU
 
     The held-out check that a design did what it minimises, beside the PR figures (PR is
     the RMS of τ_b alone; eq. 3 also prices the motor's effort)."""
+    return population_terms(subjects, scales, families, params_vecs, w, substeps)[0]
+
+
+def population_terms(subjects, scales, families, params_vecs, w, substeps=DEFAULT_SUBSTEPS):
+    """[`population_losses`][] and each profile's swing-row margin on the set (mean end
+    angle − (mean θT − `SWING_MARGIN_DEG`), ≥ 0 where feasible), from the same swings:
+    `(losses (n_profiles, n_subjects), margins_rad (n_profiles,))`."""
     z = np.zeros((len(families), N_PAD))
     for i, (f, v) in enumerate(zip(families, params_vecs)):
         z[i, : n_free(f)] = np.asarray(v)[: n_free(f)]
     onehots = np.stack([onehot(f) for f in families])
-    return np.asarray(
-        _population_losses(substeps)(jnp.asarray(z), jnp.asarray(onehots), subjects, scales, w)
+    losses, margins = _population_terms(substeps)(
+        jnp.asarray(z), jnp.asarray(onehots), subjects, scales, w
     )
+    return np.asarray(losses), np.asarray(margins)
 
 
 @functools.cache
-def _population_losses(substeps):
+def _population_terms(substeps):
     def program(z, onehots, subjects, scales, w):
         def one(profile):
             zi, oh = profile
-            return subject_losses(_params(zi), oh, subjects, scales, w, substeps)[0]
+            losses, theta_end = subject_losses(_params(zi), oh, subjects, scales, w, substeps)
+            return losses, _swing_margin_rad(theta_end, subjects)
 
         return jax.lax.map(one, (z, onehots))  # one profile at a time: a batch of n swings
 
