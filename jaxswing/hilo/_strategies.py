@@ -115,13 +115,14 @@ class Optimiser:
         self.indices: list[int] = []
         self.costs: list[float] = []
         self.order = np.random.default_rng(self.seed).permutation(len(self.candidates))
+        self._opening = self._opening_trials()
         self._fit = None
         self._cma = None
         if strategy == "cma":
             self._cma = NoisyCMA(self.candidates[int(np.argmin(self.prior))], self.seed + 1)
 
-    # --- CMA-ES -------------------------------------------------------------------------
     def _nearest(self, x) -> int:
+        """The design point nearest a CMA-ES sample."""
         return int(np.argmin(np.sum((self.candidates - x) ** 2, axis=1)))
 
     # --- ask / tell ---------------------------------------------------------------------
@@ -136,12 +137,11 @@ class Optimiser:
             return int(self.order[n % len(self.order)])
         if self.strategy == "cma":
             return self._nearest(self._cma.ask())
-        opening = self._opening()
-        if n < len(opening):
-            return opening[n]
+        if n < len(self._opening):
+            return self._opening[n]
         return None
 
-    def _opening(self) -> list[int]:
+    def _opening_trials(self) -> list[int]:
         """The BO strategies' first trials, chosen before any model (module docstring)."""
         if self.strategy == "bo":
             return [int(i) for i in self.order[:N_INIT_BO]]
