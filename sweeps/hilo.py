@@ -1,7 +1,7 @@
 """Human-in-the-loop optimisation on the rig: the simulation proposes, the person decides.
 
     python sweeps/hilo.py next SESSION_DIR --family PKK --freq 1.2 [--strategy bo-prior]
-        [--seed 0] [--design 512]
+        [--seed 0] [--design 512] [--prior emg]
     python sweeps/hilo.py best SESSION_DIR [--family PKK --freq 1.2]
 
 `next` reads the session's manifest (`session.json`), turns the last proposal's finished
@@ -10,8 +10,10 @@ frequency, the repeats' mean), tells the optimiser, and writes the next profile 
 `SESSION_DIR/profiles/` and onto the end of `SESSION_DIR/plan.json`; then
 `hardware_bridge session SESSION_DIR/plan.json --out SESSION_DIR --resume` plays it. The
 optimiser's state is `SESSION_DIR/hilo_<FAMILY>_<pct>.json` (`jaxswing.hilo/1`); the first
-`next` creates it with the simulation's prediction on the design (the nominal calibrated leg,
-about a minute). The plan must be `as-listed` with `repeats: 1` (so that a new profile is a
+`next` creates it with the simulation's prediction on the design (`--prior`): by default
+the trial simulation's EMG change against ZA (`jaxswing.hilo.trial_prior`, the nominal
+subject, about half a second per design point: four minutes for 512), or with `--prior pr`
+eq. 4's PR of a single swing (about a minute). The plan must be `as-listed` with `repeats: 1` (so that a new profile is a
 new last trial) and its profile paths must resolve from SESSION_DIR.
 
 `best` prints, per state file, the recommended parameters with the model's predicted
@@ -33,6 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
+PRIOR_LABELS = {"emg": "simulation EMG vs ZA", "pr": "simulation PR"}
 FAMILY_NAMES = {"RMS": ("rms", False), "PKK": ("pkk", False), "DISMM": ("dismm", False)}
 FAMILY_NAMES.update({f"{k}-PW": (v[0], True) for k, v in list(FAMILY_NAMES.items())})
 
@@ -118,14 +121,27 @@ def _frequency_hz(out: Path, plan: dict, freq: float) -> float:
     raise BadInput(f"{out}/plan.json has no profile at {freq:g} x NF (so no ZA baseline)")
 
 
-def _new_state(strategy, family, pw, freq, seed, n_design):
+def _new_state(strategy, family, pw, freq, seed, n_design, prior_kind):
+    import time
+
     from jaxswing import hilo
     from jaxswing.problems import calibrate
 
-    models, _ = calibrate([freq])
     u = hilo.design(hilo.n_dims(family), n_design, seed=0)
-    prior = hilo.simulation_prior(models, family, hilo.to_params(family, u, pw))[0]
-    return hilo.new_state(strategy, family, pw, freq, seed, n_design, 0, prior)
+    params = hilo.to_params(family, u, pw)
+    t0 = time.perf_counter()
+    if prior_kind == "emg":
+        print(
+            f"hilo: the trial simulation's EMG prediction on {n_design} design points "
+            "(about half a second each, once per session)",
+            flush=True,
+        )
+        prior = hilo.trial_prior(family, params, pw, freq)
+    else:
+        models, _ = calibrate([freq])
+        prior = hilo.simulation_prior(models, family, params)[0]
+    print(f"hilo: the simulation's prediction took {time.perf_counter() - t0:.0f} s", flush=True)
+    return hilo.new_state(strategy, family, pw, freq, seed, n_design, 0, prior, prior_kind)
 
 
 def cmd_next(args) -> int:
@@ -146,7 +162,7 @@ def cmd_next(args) -> int:
         if state["strategy"] != args.strategy and args.strategy_given:
             raise BadInput(f"{path} runs {state['strategy']!r}, not {args.strategy!r}")
     else:
-        state = _new_state(args.strategy, family, pw, args.freq, args.seed, args.design)
+        state = _new_state(args.strategy, family, pw, args.freq, args.seed, args.design, args.prior)
     pending = state.get("pending")
     if pending is not None:
         cost = _costs(manifest, args.freq, {pending["profile"]}).get(pending["profile"])
@@ -173,7 +189,8 @@ def cmd_next(args) -> int:
         provenance={
             "model": "muscle",
             "cost": "hilo",
-            "pr_sim": None if prior is None else prior[index],
+            "simulation_prediction": None if prior is None else prior[index],
+            "simulation_prediction_kind": _prior_kind(state),
             "strategy": state["strategy"],
             "trial": n,
         },
@@ -190,6 +207,11 @@ def cmd_next(args) -> int:
     print(f"hilo: {told} trials told; next {name}: {doc['params']} -> {entry}")
     print(f"hilo: play it with: hardware_bridge session {out}/plan.json --out {out} --resume")
     return 0
+
+
+def _prior_kind(state):
+    # States written before the kind was recorded hold PR.
+    return None if state["prior"] is None else state.get("prior_kind") or "pr"
 
 
 def _names(family):
@@ -267,7 +289,7 @@ def _figure(png: Path, state, opt, mean, sd):
                 centres[[b for b in range(12) if np.any(which == b)]],
                 sim,
                 "--",
-                label="simulation PR",
+                label=PRIOR_LABELS[_prior_kind(state)],
             )
         ax.plot(params[opt.indices, j], costs, "k.", label="trials")
         ax.set(xlabel=name, title=f"best over the others: {name}")
@@ -303,6 +325,12 @@ def parse_args(argv):
     nxt.add_argument("--strategy", default=None, choices=("bo-prior", "bo", "cma", "random"))
     nxt.add_argument("--seed", type=int, default=0)
     nxt.add_argument("--design", type=int, default=512, help="design points (2^k)")
+    nxt.add_argument(
+        "--prior",
+        default="emg",
+        choices=("emg", "pr"),
+        help="the simulation's prediction: the trial's EMG change (default) or eq. 4's PR",
+    )
     best = sub.add_parser("best")
     best.add_argument("session_dir")
     best.add_argument("--family", default=None)
@@ -319,6 +347,10 @@ def main(argv=None) -> int:
     import jax
 
     jax.config.update("jax_enable_x64", True)
+    # Every `next` is a new process: reuse its compiled programs from the last one.
+    from freq_weight import enable_compilation_cache
+
+    enable_compilation_cache()
     try:
         return cmd_next(args) if args.command == "next" else cmd_best(args)
     except BadInput as exc:

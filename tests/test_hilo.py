@@ -348,6 +348,56 @@ def _session(plan: Path, out: Path, resume: bool):
     return bridge_session.run_session(options)
 
 
+def test_trial_prior_is_zero_for_a_zero_profile_and_matches_one_trial_by_hand():
+    """The EMG prior of a profile with zero torques is ZA itself (0, exactly: the same trial),
+    and an assisting profile's equals the trial simulated alone, outside the batch."""
+    import dataclasses
+
+    import jax
+    import jax.numpy as jnp
+
+    from jaxswing.models import Subject, natural_frequency
+    from jaxswing.problems import calibrate
+    from jaxswing.profiles import (
+        batch_trial,
+        params_from_dict,
+        profile_document,
+        profile_table,
+        rig_law,
+        ticks_for,
+        worn_device,
+    )
+
+    zero = params_from_dict("pkk", {"V1": 0.0, "V2": 0.0, "S": 5.0, "W": 2.0})
+    assist = params_from_dict("pkk", {"V1": 2.0, "V2": 0.0, "S": 5.0, "W": 2.0})
+    s = hilo.trial_prior("pkk", [zero, assist], False, FREQ)
+    assert s[0] == pytest.approx(0.0, abs=1e-12)
+
+    subject = Subject()
+    models, _ = calibrate([FREQ], dataclasses.replace(subject, segment_model="winter").muscle_leg())
+    model = jax.tree.map(lambda x: x[0], models)
+    law = rig_law(subject.device)
+    doc = profile_document(
+        None,
+        "pkk",
+        False,
+        FREQ,
+        FREQ * float(natural_frequency()),
+        {"V1": 2.0, "V2": 0.0, "S": 5.0, "W": 2.0},
+        provenance={"model": "muscle", "cost": "test"},
+    )
+    table = profile_table(doc)
+    rows = [
+        (model, worn_device(subject.device), np.zeros_like(table), law, 1.0),
+        (model, worn_device(subject.device, 1.0), table, law, 1.0),
+    ]
+    batch = jax.tree.map(lambda *xs: jnp.stack([jnp.asarray(x, float) for x in xs]), *rows)
+    n_ticks = ticks_for([model.controller.swing_time_s], law.rate_hz)
+    emg = np.asarray(batch_trial(n_ticks, True).fn(batch)[0]["emg_metric"])
+    assert s[1] == pytest.approx(emg[1] / emg[0] - 1, rel=1e-9)
+    assert abs(s[1]) > 1e-3
+
+
 def test_session_round_trip(tmp_path):
     from jaxswing.models import natural_frequency
     from jaxswing.profiles import profile_document, write_profile
@@ -384,12 +434,18 @@ def test_session_round_trip(tmp_path):
     bad = _run("sweeps/hilo.py", "next", out, "--family", "XYZ", "--freq", "1.2")
     assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1
 
-    proc = _run("sweeps/hilo.py", "next", out, "--family", "PKK", "--freq", "1.2", "--design", "64")
+    proc = _run("sweeps/hilo.py", "next", out, "--family", "PKK", "--freq", "1.2", "--design", "32")
     assert proc.returncode == 0, proc.stderr
     state = json.loads((out / "hilo_PKK_120.json").read_text())
     assert state["pending"]["profile"] == "PKK-hilo01" and state["trials"] == []
+    # The default prior is the trial simulation's EMG change, on every design point.
+    assert state["prior_kind"] == "emg" and len(state["prior"]) == 32
+    assert all(abs(v) < 1 for v in state["prior"])
     grown = json.loads((out / "plan.json").read_text())
     assert grown["profiles"][-1] == "profiles/PKK-hilo01_120.json"
+    proposed = json.loads((out / grown["profiles"][-1]).read_text())["provenance"]
+    assert proposed["simulation_prediction_kind"] == "emg"
+    assert proposed["simulation_prediction"] == state["prior"][state["pending"]["index"]]
     # A second next before the proposal was played refuses.
     again = _run("sweeps/hilo.py", "next", out, "--family", "PKK", "--freq", "1.2")
     assert again.returncode == 2 and "PKK-hilo01" in again.stderr

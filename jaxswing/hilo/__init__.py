@@ -9,7 +9,7 @@ Imports `jaxswing.profiles` (the families' bounds) and, for the simulation's pre
 """
 
 from ._gp import GPFit, fit_gp, noisy_expected_improvement, posterior
-from ._prior import simulation_prior
+from ._prior import PRIOR_KINDS, simulation_prior, trial_prior
 from ._state import (
     SCHEMA,
     StateError,
@@ -33,6 +33,7 @@ from ._strategies import (
 
 __all__ = [
     "HILO_BOUNDS",
+    "PRIOR_KINDS",
     "SCHEMA",
     "STRATEGIES",
     "GPFit",
@@ -53,4 +54,5 @@ __all__ = [
     "save_state",
     "simulation_prior",
     "to_params",
+    "trial_prior",
 ]

@@ -1,6 +1,7 @@
 """The optimiser's state as a plain JSON file (`jaxswing.hilo/1`), so that a session can stop
 and resume: the strategy, family, work mode, frequency, seed, the design (size and seed, so
-it is regenerated bit for bit), the simulation's prediction on it, and every trial told (its
+it is regenerated bit for bit), the simulation's prediction on it and which kind it is
+(`prior_kind`; a state written before it was recorded holds PR), and every trial told (its
 design index, parameters and cost). Loading replays the tells into a fresh
 [`Optimiser`][], which makes the same next proposal as the one that was saved.
 """
@@ -13,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ._prior import PRIOR_KINDS
 from ._strategies import STRATEGIES, Optimiser, design, n_dims, to_params
 
 SCHEMA = "jaxswing.hilo/1"
@@ -22,16 +24,29 @@ class StateError(ValueError):
     """A state file that cannot be read or does not describe a run."""
 
 
-def new_state(strategy, family, positive_work, freq_factor, seed, n_design, design_seed, prior):
+def new_state(
+    strategy,
+    family,
+    positive_work,
+    freq_factor,
+    seed,
+    n_design,
+    design_seed,
+    prior,
+    prior_kind="pr",
+):
     """A state document with no trials yet.
 
     **Arguments:** as named; `prior` is the simulation's prediction on the design (a
-    sequence of `n_design` floats) or None.
+    sequence of `n_design` floats) or None, and `prior_kind` which prediction it is
+    (`_prior.PRIOR_KINDS`: `"emg"`, the trial simulation's EMG change against ZA, or `"pr"`).
 
     **Returns:** the document (a dict ready for `json.dump`).
     """
     if strategy not in STRATEGIES:
         raise StateError(f"unknown strategy {strategy!r}; choose from {', '.join(STRATEGIES)}")
+    if prior is not None and prior_kind not in PRIOR_KINDS:
+        raise StateError(f"unknown prior kind {prior_kind!r}; choose from {', '.join(PRIOR_KINDS)}")
     n_dims(family)
     return {
         "schema": SCHEMA,
@@ -42,6 +57,7 @@ def new_state(strategy, family, positive_work, freq_factor, seed, n_design, desi
         "seed": int(seed),
         "design": {"n": int(n_design), "seed": int(design_seed)},
         "prior": None if prior is None else [float(v) for v in prior],
+        "prior_kind": None if prior is None else prior_kind,
         "trials": [],
     }
 

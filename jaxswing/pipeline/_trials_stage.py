@@ -30,6 +30,7 @@ from ..profiles import (
     reoptimise,
     rig_law,
     ticks_for,
+    worn_device,
 )
 from . import _plots as plots
 
@@ -135,25 +136,21 @@ def run(freqs, out, smoke, progress, summary, subject: Subject | None = None):
         key = tuple(v[k] for k in SWITCHES if k != "metric")
         if key not in simulated:
             progress(f"trials: simulating {_label(v)}")
-            on = v["device"] == "on"
-            worn = {
-                "worn": 1.0,
-                "inertia_kg_m2": dev.added_inertia_kg_m2 if on else 0.0,
-                "viscous_nms_rad": dev.viscous_nms_rad if on else 0.0,
-                "coulomb_nm": dev.coulomb_nm if on else 0.0,
-            }
+            # Device off: worn (ZA and AP as conditions) but without inertia or friction.
+            unpowered = worn_device(dev) if v["device"] == "on" else TrialDevice(worn=1.0)
+            assisted = dataclasses.replace(unpowered, assistance=1.0)
             rows, index = [], []
             cont = 1.0 if v["continuous"] == "on" else 0.0
             for i, k in enumerate(ks):
                 m = base[v["segment"]][i]
                 rows.append((m, TrialDevice(), zero, law, cont))
                 index.append(("NE", k, None))
-                rows.append((m, TrialDevice(**worn), zero, law, cont))
+                rows.append((m, unpowered, zero, law, cont))
                 index.append(("ZA", k, None))
                 for j, e in enumerate(entries):
                     if e["freq_factor"] == k:
                         table = tables[v["weighting"]][j]
-                        rows.append((m, TrialDevice(**worn, assistance=1.0), table, law, cont))
+                        rows.append((m, assisted, table, law, cont))
                         index.append(("AP", k, j))
             batch = jax.tree_util.tree_map(
                 lambda *xs: jnp.stack([jnp.asarray(x, float) for x in xs]), *rows

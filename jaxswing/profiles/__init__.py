@@ -63,6 +63,7 @@ from ._trial import (
     ticks_for,
     trial_vector_field,
     wearing,
+    worn_device,
 )
 from ._validate import (
     N_SUBJECTS,
@@ -131,5 +132,6 @@ __all__ = [
     "trajectory_fit_data",
     "trial_vector_field",
     "wearing",
+    "worn_device",
     "write_profile",
 ]

@@ -69,6 +69,18 @@ class TrialDevice:
     assistance: float = 0.0
 
 
+def worn_device(device, assistance: float = 0.0) -> TrialDevice:
+    """The [`TrialDevice`][] of a subject file's [`Device`][] worn: ZA with `assistance` 0,
+    AP with 1."""
+    return TrialDevice(
+        worn=1.0,
+        inertia_kg_m2=device.added_inertia_kg_m2,
+        viscous_nms_rad=device.viscous_nms_rad,
+        coulomb_nm=device.coulomb_nm,
+        assistance=assistance,
+    )
+
+
 def wearing(model, device: TrialDevice):
     """`model` with the worn device's inertia added about the hip (gravity torque unchanged)."""
     leg = model.leg
