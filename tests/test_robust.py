@@ -2,6 +2,7 @@
 subjects, zero spread giving the nominal design, Adam and the sample-average solve agreeing,
 the paired comparison of held-out figures."""
 
+import math
 from pathlib import Path
 
 import jax
@@ -100,7 +101,9 @@ def nominal(model):
 
 
 def test_zero_spread_gives_the_nominal_design(model, nominal):
-    options = rb.RobustOptions(spread_scale=0.0, saa_subjects=3, steps=40, batch=2)
+    options = rb.RobustOptions(
+        spread_scale=0.0, saa_subjects=3, steps=40, batch=2, restore_subjects=2
+    )
     subjects, scales = rb.design_subjects(model, 1.1, 3, seed=3, spread_scale=0.0)
     # Zero spread: every subject is the nominal one (recalibration leaves its gains alone).
     for leaf, ref in zip(jax.tree.leaves(subjects), jax.tree.leaves(model)):
@@ -136,7 +139,7 @@ def test_adam_and_the_sample_average_solve_agree(model, nominal):
     """Both solvers on the same four subjects (Adam's every minibatch is the whole set, so that
     both minimise the same function): the same design, to 0.5 pp of held-out expected PR."""
     n = 4
-    options = rb.RobustOptions(saa_subjects=n, steps=150, batch=n)
+    options = rb.RobustOptions(saa_subjects=n, steps=150, batch=n, restore_subjects=n)
     fixed, held = rb.design_populations([(model, 1.1, n, 21), (model, 1.1, 60, 22)])
     tiled = jax.tree.map(lambda x: jnp.concatenate([x] * options.steps), fixed)
     families, pw = ["pkk", "rms"], [False, True]
@@ -158,6 +161,34 @@ def test_adam_and_the_sample_average_solve_agree(model, nominal):
             rb._all_free(f, a["params_vec"]), jnp.asarray(onehot(f)), *fixed, DEFAULT_W
         )
         assert float(jnp.mean(losses_a)) == pytest.approx(s["objective"], rel=2e-3)
+
+
+def test_adam_moves_a_design_past_the_swing_row_back_onto_it():
+    """Adam held still (a vanishing learning rate): a start that ends 0.9° short of the swing
+    row (0.8 NF, where the row is active) is moved onto it on the restoration set; one inside
+    the row is left alone."""
+    from jaxswing.profiles import population_terms
+
+    models, _ = calibrate([0.8])
+    m = jax.tree.map(lambda x: x[0], models)
+    n = 4
+    fixed = rb.design_subjects(m, 0.8, n, seed=23)
+    options = rb.RobustOptions(
+        steps=2, batch=n, learning_rate=1e-12, warmup_steps=1, restore_subjects=n
+    )
+    stream = jax.tree.map(lambda x: jnp.concatenate([x] * options.steps), fixed)
+    past = params_from_dict("pkk", {"V1": 2.0, "V2": -2.0, "S": 5.0, "W": 2.0})
+    inside = params_from_dict("pkk", {"V1": 2.0, "V2": 2.0, "S": 5.0, "W": 2.0})
+    adam = rb.optax_reoptimise(
+        [stream] * 2, ["pkk"] * 2, [past, inside], [False] * 2, DEFAULT_W, options
+    )
+    assert math.degrees(adam[0]["swing_margin_average_rad"]) < -0.5
+    _, margins = population_terms(*fixed, ["pkk"] * 2, [a["params_vec"] for a in adam], DEFAULT_W)
+    assert abs(math.degrees(margins[0])) < 1e-3
+    assert float(margins[0]) == pytest.approx(adam[0]["swing_margin_rad"], abs=1e-9)
+    assert not np.allclose(adam[0]["params_vec"], past, atol=1e-3)
+    assert adam[1]["swing_margin_rad"] == adam[1]["swing_margin_average_rad"] > 0
+    np.testing.assert_allclose(adam[1]["params_vec"], inside, atol=1e-8)
 
 
 def test_acceptance_figures_over_cells():

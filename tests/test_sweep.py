@@ -242,7 +242,7 @@ def test_smoke_robust_stage_on_its_own(smoke, tmp_path):
     assert len(summary["profiles"]) == 12  # the earlier stages' results are kept
     for e in entries:
         assert {"name", "freq_factor", "params", "objective", "p_value"} <= set(e)
-        assert {"optax_vs_saa_pp", "converged", "file"} <= set(e)
+        assert {"optax_vs_saa_pp", "converged", "file", "adam_swing_margin_deg"} <= set(e)
         assert e["objective"] == "mean"
         for block in ("nominal", "robust"):
             assert ROBUST_BLOCK | {"eq3_mean", "eq3_cvar90"} <= set(e[block])
@@ -252,6 +252,11 @@ def test_smoke_robust_stage_on_its_own(smoke, tmp_path):
             # The worst tenth is no better than the mean.
             assert e[block]["pr_cvar90"] >= e[block]["pr_mean"]
         assert np.isfinite(e["optax_vs_saa_pp"]) and 0.0 <= e["p_value"] <= 1.0
+        margin = e["adam_swing_margin_deg"]
+        if margin["average"] < 0:  # moved towards the swing row, never further past it
+            assert abs(margin["design"]) < abs(margin["average"])
+        else:
+            assert margin["design"] == margin["average"]
         path = out / e["file"]
         assert path.name == f"{e['name']}-R_{round(100 * e['freq_factor'])}.json"
         profile = load_profile(path)  # the bridge's schema

@@ -11,6 +11,7 @@ one into the same folder).
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 
 import jax
@@ -206,6 +207,13 @@ def run(
                     "adam_final_loss": float(
                         np.mean(adam[j]["loss_trace"][-max(1, options.steps // 5) :])
                     ),
+                    # The swing row's margin (deg) on the stream's last subjects: of Adam's
+                    # tail average, and of the design (moved onto the row where the average
+                    # ended past it).
+                    "adam_swing_margin_deg": {
+                        "average": math.degrees(adam[j]["swing_margin_average_rad"]),
+                        "design": math.degrees(adam[j]["swing_margin_rad"]),
+                    },
                     "n_held_out": n_held_out,
                     "spread_scale": options.spread_scale,
                     "file": None if path is None else str(path.relative_to(out)),
@@ -340,7 +348,7 @@ def _document(name, family, positive_work, k, nf, result, limits, figs, options,
             "design": (
                 f"robust re-optimisation ({options.objective} of eq. 3 over subjects) by Adam "
                 f"(optax), {options.steps} steps x {options.batch} fresh subjects, from the "
-                f"nominal {name} profile"
+                f"nominal {name} profile; moved onto the swing row where it ended past it"
             ),
             "objective": options.objective,
             "spread_scale": options.spread_scale,

@@ -30,7 +30,9 @@ family at one frequency sees the same subjects (common random numbers).
   onto their bounds (positive work: τ ≥ 0) after every step and the locations in the softmax
   coordinates of `_families.from_unconstrained` (every iterate feasible), each step on a fresh minibatch of subjects (a slice of a pre-drawn stream, never
   reused), `vmap`ped over them; the CVaR's t is one more variable. The swing row (below) is
-  kept by an augmented Lagrangian with a stochastic multiplier update (`adam_program`).
+  kept by an augmented Lagrangian with a stochastic multiplier update, and a design that
+  still ends past it is moved onto it by Newton steps on the stream's last subjects
+  (`adam_program`).
 - [`saa_reoptimise`][]: the sample-average problem on a fixed set of subjects, solved by the
   project's interior-point method (`nlp.solve_batch`) with the nominal problem's bound rows
   and swing row (the mean end angle ≥ θT − `SWING_MARGIN_DEG`: with one subject, or zero
@@ -91,6 +93,7 @@ OBJECTIVES = ("mean", "cvar90")
 TRAIN_SEED = 26_000
 SAA_SEED = 26_100
 HELD_OUT_SEED = 26_200
+RESTORE_ITERATIONS = 3
 
 
 @dataclasses.dataclass(frozen=True)
@@ -107,6 +110,8 @@ class RobustOptions:
       (`perturbed_subjects`' `sampling`: a Sobol set spreads its subjects evenly over the
       distribution, so its average is nearer the population's than an independent draw's).
     - `swing_penalty`: ρ of Adam's augmented Lagrangian for the swing row (per rad²).
+    - `restore_subjects`: the stream's last subjects on which a design past the swing row is
+      moved back onto it (`adam_program`).
     - `average_fraction`: the design is the mean of Adam's iterates over this last share of
       its steps (Polyak–Ruppert tail averaging: the last iterate carries the last minibatches'
       noise).
@@ -115,7 +120,7 @@ class RobustOptions:
 
     objective: str = "mean"
     spread_scale: float = SPREAD_SCALE
-    steps: int = 200
+    steps: int = 400
     batch: int = 8
     learning_rate: float = 0.03
     warmup_steps: int = 10
@@ -123,6 +128,7 @@ class RobustOptions:
     saa_subjects: int = 64
     saa_sampling: str = "sobol"
     swing_penalty: float = 100.0
+    restore_subjects: int = 256
     average_fraction: float = 0.25
     substeps: int = DEFAULT_SUBSTEPS
 
@@ -316,14 +322,19 @@ class AdamCell:
 @runtime.block_program(rows_per_device=1)
 def adam_program(options: RobustOptions):
     """A jitted Adam run for a block of `AdamCell`s: returns (u, t, λ, loss trace (steps,),
-    swing row trace (steps,), rad).
+    swing row trace (steps,), rad, the swing margin of the tail average and of u on the
+    restoration set, rad).
 
     The swing row (the minibatch's mean end angle ≥ θT − `SWING_MARGIN_DEG`, the sample-average
     problem's row) is kept by an augmented Lagrangian, ρ/2·max(0, λ/ρ − g)² with
     ρ = `swing_penalty`, its multiplier λ updated after every step by λ ← max(0, λ − η_k ρ g),
     η_k the schedule's fraction of its peak (dual steps shrink with the primal ones, so that λ
     averages the minibatches' noise). Every cell of a block runs the same number of steps, so
-    the block is one `vmap`. The returned u and t are the tail averages (`average_fraction`)."""
+    the block is one `vmap`. The returned t is the tail average (`average_fraction`), and so is
+    u unless that ends past the swing row on the stream's last `restore_subjects`: then u is
+    moved onto the row (`RESTORE_ITERATIONS` Newton steps). The multiplier's shrinking steps
+    let the average end a little past an active row (0.08° on DISMM at 0.8 NF with 200 steps),
+    enough to move its PR by half a point against the sample-average design."""
     o = options
     schedule = optax.warmup_cosine_decay_schedule(
         init_value=0.0,
@@ -334,6 +345,7 @@ def adam_program(options: RobustOptions):
     )
     optimiser = optax.adam(schedule)
     rho = o.swing_penalty
+    n_restore = min(o.steps, math.ceil(o.restore_subjects / o.batch))
     n_averaged = max(1, math.ceil(o.average_fraction * o.steps))
     first_averaged = o.steps - n_averaged
 
@@ -369,7 +381,29 @@ def adam_program(options: RobustOptions):
         (_, _, lam, mean), (trace, swing) = jax.lax.scan(
             step, carry0, (steps, cell.subjects, cell.scales)
         )
-        return mean[0], mean[1], lam, trace, swing
+
+        # The swing row restored where the tail average ends past it: Newton steps on the
+        # margin g along its gradient (the least change of u that meets the row, to first
+        # order), projected onto the box, on the stream's last `restore_subjects`.
+        tail = jax.tree.map(
+            lambda x: x[-n_restore:].reshape((-1,) + x.shape[2:]), (cell.subjects, cell.scales)
+        )
+
+        def margin(u):
+            params = _adam_params(u, cell.positive_work)
+            _, theta_end = subject_losses(params, cell.family_onehot, *tail, cell.w, o.substeps)
+            return _swing_margin_rad(theta_end, tail[0])
+
+        past = margin(mean[0])
+
+        def restore(u, _):
+            # Newton on g = 0 (from either side once started: the first step may overshoot).
+            g, grad = jax.value_and_grad(margin)(u)
+            newton = -g / jnp.maximum(jnp.sum(grad**2), 1e-30) * grad
+            return jnp.where(past < 0, optax.projections.projection_box(u + newton, *box), u), None
+
+        u, _ = jax.lax.scan(restore, mean[0], None, length=RESTORE_ITERATIONS)
+        return u, mean[1], lam, trace, swing, past, margin(u)
 
     return jax.jit(jax.vmap(one))
 
@@ -401,7 +435,9 @@ def optax_reoptimise(streams, families, start_params, positive_work, w, options)
 
     **Returns:** a list of dicts: `params` (JSON names), `params_vec`, `t` (CVaR's t; for
     `"mean"` unused), `swing_multiplier` (λ), `loss_trace` (the minibatch objective with the
-    swing term at every step), `swing_trace_rad` (the minibatch's swing row g), `finite` (whether
+    swing term at every step), `swing_trace_rad` (the minibatch's swing row g),
+    `swing_margin_average_rad` and `swing_margin_rad` (g of the tail average and of the design
+    on the restoration set: they differ where the design was moved onto the row), `finite` (whether
     the final iterate is finite; a non-finite one is the start, never exported).
     """
     require_float64("optax_reoptimise")
@@ -429,7 +465,7 @@ def optax_reoptimise(streams, families, start_params, positive_work, w, options)
 
     batch = stack(cells)
     per_device = -(-len(cells) // runtime.batch_mesh().size)
-    u, t, lam, trace, swing = jax.device_get(
+    u, t, lam, trace, swing, margin_average, margin = jax.device_get(
         runtime.run_blocks(adam_program(options), batch, rows_per_device=per_device)
     )
     out = []
@@ -446,6 +482,8 @@ def optax_reoptimise(streams, families, start_params, positive_work, w, options)
                 "swing_multiplier": float(lam[i]),
                 "loss_trace": np.asarray(trace[i]),
                 "swing_trace_rad": np.asarray(swing[i]),
+                "swing_margin_average_rad": float(margin_average[i]),
+                "swing_margin_rad": float(margin[i]),
                 "finite": finite,
             }
         )
