@@ -6,7 +6,7 @@
   segment, device worn, back-and-forth swinging to the metronome, the human's PID gains
   adapted in every condition (`profiles._trial`).
 - `"pr"` ([`simulation_prior`][]): eq. 4's PR of the nominal solve's single swing, (RMS τ_b
-  with the profile − unassisted) / unassisted: cheaper by a factor of about ten, used by the
+  with the profile − unassisted) / unassisted: about a hundred times cheaper, used by the
   benchmark's synthetic people.
 """
 
