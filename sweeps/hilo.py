@@ -13,8 +13,9 @@ optimiser's state is `SESSION_DIR/hilo_<FAMILY>_<pct>.json` (`jaxswing.hilo/1`);
 `next` creates it with the simulation's prediction on the design (`--prior`): by default
 the trial simulation's EMG change against ZA (`jaxswing.hilo.trial_prior`, the nominal
 subject, about half a second per design point: four minutes for 512), or with `--prior pr`
-eq. 4's PR of a single swing (about a minute). The plan must be `as-listed` with `repeats: 1` (so that a new profile is a
-new last trial) and its profile paths must resolve from SESSION_DIR.
+eq. 4's PR of a single swing (about a minute). The plan must be `as-listed` with
+`repeats: 1` (so that a new profile is a new last trial) and its profile paths must resolve
+from SESSION_DIR.
 
 `best` prints, per state file, the recommended parameters with the model's predicted
 reduction (eq. 5 vs ZA) and its standard deviation, and writes `hilo_<FAMILY>_<pct>.png`:
