@@ -1,7 +1,8 @@
 """The angle-based profile families (RMS, PKK, DISMM and their positive-work twins): their
 torque curves, the fit to the discrete optima, the re-optimisation on the muscle leg, the
 validation against the unassisted swing (eq. 4), the robust design over a population of
-subjects (`_robust`: optax and the sample-average problem; not yet a stage), and the export as `jaxswing.profile/1` JSON
+subjects (`_robust`: optax and the sample-average problem; the sweep's `robust` stage), the
+simulated trial on the worn device (`_trial`), and the export as `jaxswing.profile/1` JSON
 that `hardware_bridge` plays.
 
 Imports `jaxswing.models`, `jaxswing.nlp`, `jaxswing.problems`, `jaxswing.runtime` and
