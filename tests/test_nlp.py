@@ -445,6 +445,24 @@ def test_padding_rows_are_not_solved():
     )
 
 
+def test_padding_rows_are_not_even_evaluated():
+    # A one-problem call runs a whole block: its padding rows must cost nothing, not even
+    # the start point's values. A padding row whose problem is NaN everywhere shows it: had
+    # its start been evaluated, the NaN would reach its slacks and multipliers.
+    def problem(z, a):
+        f, c, h = _projection_problem(z, a)
+        return f, c, h + 0.0 * a  # NaN where a is
+
+    z0, a = jnp.zeros((3, 2)), jnp.asarray([0.1, jnp.nan, 0.2])
+    queued = jnp.asarray([True, False, True])
+    r = jax.device_get(
+        jax.jit(lambda z, a, q: nlp.solve_batch(problem, z, a, queued=q, lanes=1))(z0, a, queued)
+    )
+    assert r.converged.tolist() == [True, False, True]
+    assert r.result[1] == nlp.SolverResult.NOT_SOLVED
+    assert np.all(np.isfinite(r.ineq_multipliers[1])) and np.all(np.isfinite(r.objective))
+
+
 def test_unrolled_rk4_steps_give_the_same_solution():
     # ShootingProblem.unroll writes an interval's RK4 steps as straight-line code: the same
     # operations, so the same optimum to round-off and the same iterations.

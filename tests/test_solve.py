@@ -90,6 +90,24 @@ def test_batch_equals_one_by_one():
         assert b["iterations"] == alone["iterations"]
 
 
+def test_small_and_large_calls_report_the_same_diagnostics():
+    # A call that fits in the small diagnostics blocks runs them instead of the 64-row ones.
+    from jaxswing import runtime
+    from jaxswing.problems._pendulum_ocp import _SMALL_BLOCK
+
+    problems = [pendulum_problem("rms", pw, k) for pw, k in ((False, 0.8), (True, 1.2))]
+    large = solve_pendulum(problems * (_SMALL_BLOCK * runtime.batch_mesh().size))
+    for p, big in zip(problems, large):
+        (small,) = solve_pendulum([p])
+        for key in ("time_s", "theta_rad", "torque_nm"):
+            np.testing.assert_allclose(small[key], big[key], rtol=0, atol=1e-12)
+        assert small["costs"].keys() == big["costs"].keys()
+        for name, value in big["costs"].items():
+            assert small["costs"][name] == pytest.approx(value, rel=1e-12)
+        for key in ("terminal_angle_error_rad", "terminal_velocity_rad_s", "min_power_w"):
+            assert small[key] == pytest.approx(big[key], rel=1e-9, abs=1e-12)
+
+
 def test_unconverged_problem_is_flagged():
     (r,) = solve_pendulum(
         [pendulum_problem("rms", True, 0.8)], options=SolverOptions(max_iterations=3)

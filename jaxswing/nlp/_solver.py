@@ -465,7 +465,17 @@ def _machine(problem, params, z0, options, ineq_active):
         )
 
     def init(z0, stopped=False):
-        values0, pay0 = ev.values(z0)
+        if stopped is False:
+            values0, pay0 = ev.values(z0)
+        else:
+            # A stopped start (a block's padding) never iterates, so its rollout is skipped:
+            # it was most of a one-problem call through a 64-row block.
+            values0, pay0 = jax.lax.cond(
+                stopped,
+                lambda z: jax.tree.map(jnp.zeros_like, jax.eval_shape(ev.values, z)),
+                ev.values,
+                z0,
+            )
         s0 = jnp.maximum(mask_h(split(values0)[2]), 1e-2)
         dtype = z0.dtype
         # The derivatives' slot holds those of the last point (the result's); zeros before
@@ -550,8 +560,9 @@ def solve_batch(
     **Arguments:** as for `solve`, with a leading axis of length q, and
     - `lanes`: how many problems iterate at once (a `vmap` of that width; None:
       [`default_lanes`][]). With one, the problems are solved one after another;
-    - `queued`: optional (q,) booleans; rows marked False (a block's padding) are not solved:
-      their result is the start point with `iterations=0` and `converged=False`.
+    - `queued`: optional (q,) booleans; rows marked False (a block's padding) are not solved
+      (nor evaluated): their result is the start point with `iterations=0`,
+      `converged=False` and `SolverResult.NOT_SOLVED`, its other fields not meaningful.
 
     **Returns:** an `NLPResult` with the leading axis q, in the rows' order.
     """

@@ -238,7 +238,12 @@ def solve_pendulum(
     require_float64("solve_pendulum")
     batch = stack_problems(problems)
     res = runtime.run_blocks(batch_solver(config, options), batch)
-    diag = runtime.run_blocks(_diagnostics(config), (res.z[:, :-1], batch))
+    small = len(problems) <= _SMALL_BLOCK * runtime.batch_mesh().size
+    diag = runtime.run_blocks(
+        _diagnostics(config),
+        (res.z[:, :-1], batch),
+        rows_per_device=_SMALL_BLOCK if small else None,
+    )
     # On the host at once: indexing device arrays problem by problem is a dispatch per leaf.
     res, diag = jax.device_get((res, diag))
     out = []
@@ -261,7 +266,13 @@ def solve_pendulum(
     return out
 
 
-# In the solver's blocks too: a smoke run shares the program, and it is kept.
+_SMALL_BLOCK = 8
+
+
+# In the solver's blocks too: a smoke run shares the program, and it is kept. Unlike the
+# solver, it computes every row of a block, padding included, so a call that fits in
+# `_SMALL_BLOCK` rows per device runs blocks of that size instead (one more compile, the first
+# time): through a 64-row block, a one-problem call spent a third of its time on padding.
 @runtime.block_program(rows_per_device=64)
 def _diagnostics(config: DiscreteConfig):
     def one(u, p):
