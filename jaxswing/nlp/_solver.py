@@ -469,7 +469,7 @@ def _machine(problem, params, z0, options, ineq_active):
             values0, pay0 = ev.values(z0)
         else:
             # A stopped start (a block's padding) never iterates, so its rollout is skipped:
-            # it was most of a one-problem call through a 64-row block.
+            # it was most of the solver's time in a one-problem call through a 64-row block.
             values0, pay0 = jax.lax.cond(
                 stopped,
                 lambda z: jax.tree.map(jnp.zeros_like, jax.eval_shape(ev.values, z)),
