@@ -6,10 +6,12 @@ import pytest
 import scipy.linalg
 from casadi_reference import solve_min_rms
 
+from jaxswing import runtime
 from jaxswing.models._params import FREQUENCY_FACTORS as DEFAULT_FREQS
 from jaxswing.models._params import LegParams, swing_task
 from jaxswing.nlp._solver import SolverOptions
 from jaxswing.problems._pendulum_ocp import (
+    _SMALL_BLOCK,
     DiscreteConfig,
     _problem,
     active_rows,
@@ -92,9 +94,6 @@ def test_batch_equals_one_by_one():
 
 def test_small_and_large_calls_report_the_same_diagnostics():
     # A call that fits in the small diagnostics blocks runs them instead of the 64-row ones.
-    from jaxswing import runtime
-    from jaxswing.problems._pendulum_ocp import _SMALL_BLOCK
-
     problems = [pendulum_problem("rms", pw, k) for pw, k in ((False, 0.8), (True, 1.2))]
     large = solve_pendulum(problems * (_SMALL_BLOCK * runtime.batch_mesh().size))
     for p, big in zip(problems, large):

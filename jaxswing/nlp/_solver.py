@@ -472,7 +472,7 @@ def _machine(problem, params, z0, options, ineq_active):
             # it was most of the solver's time in a one-problem call through a 64-row block.
             values0, pay0 = jax.lax.cond(
                 stopped,
-                lambda z: jax.tree.map(jnp.zeros_like, jax.eval_shape(ev.values, z)),
+                lambda z: _zeros_shaped(jax.eval_shape(ev.values, z)),
                 ev.values,
                 z0,
             )
@@ -480,9 +480,7 @@ def _machine(problem, params, z0, options, ineq_active):
         dtype = z0.dtype
         # The derivatives' slot holds those of the last point (the result's); zeros before
         # the first.
-        d0 = jax.tree.map(
-            lambda a: jnp.zeros(a.shape, a.dtype), jax.eval_shape(lambda: derivatives(z0, pay0)[0])
-        )
+        d0 = _zeros_shaped(jax.eval_shape(lambda: derivatives(z0, pay0)[0]))
         lam0 = o.mu_initial / s0
         return _State(
             z=z0,
@@ -520,6 +518,11 @@ def _machine(problem, params, z0, options, ineq_active):
         )
 
     return init, body, result
+
+
+def _zeros_shaped(shapes):
+    """Zeros shaped like a tree of `jax.ShapeDtypeStruct`s (from `jax.eval_shape`)."""
+    return jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), shapes)
 
 
 def _amax(x):
