@@ -380,6 +380,35 @@ def test_result_code_converged_and_max_iterations():
     np.testing.assert_array_equal(cut.result, nlp.SolverResult.MAX_ITERATIONS)
 
 
+def _circle_problem(z, a):
+    """min (z₀ − 2)² + (z₁ − a)² + z₀z₁ on the unit circle, with z₀ ≥ 0.1 and z₁ ≥ −0.5."""
+    f = (z[0] - 2.0) ** 2 + (z[1] - a) ** 2 + z[0] * z[1]
+    return f, jnp.stack([z[0] ** 2 + z[1] ** 2 - 1.0]), jnp.stack([z[0] - 0.1, z[1] + 0.5])
+
+
+@pytest.mark.parametrize("max_iterations", [1, 2, 100])
+def test_the_result_reports_its_own_point(max_iterations):
+    """Objective, violation and dual residual are those of the returned z and multipliers,
+    whether the solve converged or was cut short."""
+    a = jnp.asarray([0.5, -1.0, 3.0])
+    r = _codes(
+        _circle_problem, jnp.tile(jnp.asarray([0.6, 0.6]), (3, 1)), a, max_iterations=max_iterations
+    )
+    assert np.all(r.converged) == (max_iterations == 100)
+    for i in range(3):
+        z, ai = jnp.asarray(r.z[i]), a[i]
+        f, c, h = _circle_problem(z, ai)
+        grad, jac_c, jac_h = jax.jacobian(_circle_problem)(z, ai)
+        residual = grad - jac_c.T @ r.eq_multipliers[i] - jac_h.T @ r.ineq_multipliers[i]
+        np.testing.assert_allclose(r.objective[i], f, rtol=1e-14)
+        np.testing.assert_allclose(
+            r.max_violation[i], max(np.max(np.abs(c)), np.max(-h), 0.0), rtol=1e-12, atol=1e-300
+        )
+        np.testing.assert_allclose(
+            r.dual_infeasibility[i], np.max(np.abs(residual)), rtol=1e-10, atol=1e-15
+        )
+
+
 def test_result_code_non_finite_stops_at_once():
     """log(z₀ − 5) is NaN at the start point: no step from there can be finite."""
 

@@ -196,7 +196,7 @@ class _State(NamedTuple):
     iteration: jax.Array  # the steps taken so far
     converged: jax.Array  # the convergence test passed at z
     stopped: jax.Array  # the problem iterates no further
-    derivatives: Any  # (f, c, h, ∇f, J_c, J_h) at z (zeros before the first pass)
+    report: Any  # (f, max violation, max dual residual) at z (zeros before the first pass)
     payload: Any  # what the accepted trial computed for z (the shooting states) or ()
     damping: jax.Array  # the Levenberg damping ρ of the next Hessian
     result: jax.Array  # a `SolverResult` code, final once `stopped`
@@ -390,6 +390,7 @@ def _machine(problem, params, z0, options, ineq_active):
         z, s, y, lam, mu, nu, it = state[:7]
         d, cache = derivatives(z, state.payload)
         _, c, h, grad, jc, jh = d
+        at_z = report(d, y, lam)
         first = it == 0
         e_mu = errors(grad, jc, jh, c, h, s, y, lam, mu)
         barrier_done = jnp.max(jnp.stack(e_mu)) <= 10.0 * mu
@@ -457,7 +458,7 @@ def _machine(problem, params, z0, options, ineq_active):
             iteration=it + jnp.where(stop, 0, 1),
             converged=done,
             stopped=stop,
-            derivatives=d,
+            report=at_z,
             payload=pay,
             damping=rho,
             result=jnp.where(stop, code, state.result),
@@ -478,9 +479,6 @@ def _machine(problem, params, z0, options, ineq_active):
             )
         s0 = jnp.maximum(mask_h(split(values0)[2]), 1e-2)
         dtype = z0.dtype
-        # The derivatives' slot holds those of the last point (the result's); zeros before
-        # the first.
-        d0 = _zeros_shaped(jax.eval_shape(lambda: derivatives(z0, pay0)[0]))
         lam0 = o.mu_initial / s0
         return _State(
             z=z0,
@@ -492,7 +490,7 @@ def _machine(problem, params, z0, options, ineq_active):
             iteration=jnp.asarray(0),
             converged=jnp.asarray(False),
             stopped=jnp.asarray(stopped),
-            derivatives=d0,
+            report=tuple(jnp.zeros((), dtype) for _ in range(3)),
             payload=pay0,
             damping=jnp.asarray(0.0, dtype),
             result=jnp.asarray(
@@ -502,17 +500,26 @@ def _machine(problem, params, z0, options, ineq_active):
             failed_searches=jnp.asarray(0),
         )
 
+    def report(d, y, lam):
+        """What the result reports of a point, from its pass's derivatives: carried instead of
+        the derivatives themselves, whose shapes would take a trace of their own to state."""
+        f, c, h, grad, jc, jh = d
+        return (
+            f,
+            jnp.maximum(_amax(c), jnp.max(-h, initial=0.0)),
+            jnp.max(jnp.abs(grad - jc.T @ y - jh.rmatvec(lam))),
+        )
+
     def result(state):
-        f, c, h, grad, jc, jh = state.derivatives
-        y, lam = state.y, state.lam
+        objective, max_violation, dual_infeasibility = state.report
         return NLPResult(
             z=state.z,
-            objective=f,
-            eq_multipliers=y,
-            ineq_multipliers=lam,
+            objective=objective,
+            eq_multipliers=state.y,
+            ineq_multipliers=state.lam,
             iterations=state.iteration,
-            max_violation=jnp.maximum(_amax(c), jnp.max(-h, initial=0.0)),
-            dual_infeasibility=jnp.max(jnp.abs(grad - jc.T @ y - jh.rmatvec(lam))),
+            max_violation=max_violation,
+            dual_infeasibility=dual_infeasibility,
             converged=state.converged,
             result=state.result,
         )
