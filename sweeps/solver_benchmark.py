@@ -59,7 +59,10 @@ difference of the optimal costs against CasADi/IPOPT (`max_rel_cost_diff`: jaxsw
 `--json` prints one JSON object: `pendulum` holds the largest batch's figures (keys `batch`,
 `jaxswing_s_per_problem`, `casadi_s_per_problem`, `scipy_s_per_problem`,
 `jaxswing_compile_s`, `ratio_vs_casadi`, `ratio_vs_scipy`, `max_rel_cost_diff`, ...) and
-`pendulum_batches` the list of all batches; `muscle` the same keys for the muscle set
+`pendulum_batches` the list of all batches; `pendulum_solver_compile` the seconds the
+pendulum solver's block took to trace, lower and compile (XLA) as the first work of a fresh
+process (`trace_s`, `lower_s`, `xla_s`, `total_s`; `--solver-compile` is that process);
+`muscle` the same keys for the muscle set
 (`scipy_s_per_problem` is null when `--muscle-scipy-max 0`); `machine` the platform, jax and
 jaxlib versions and date. `--quick` is the small version the test suite runs (~20 s):
 pendulum batch 4, one repeat, scipy on 2 problems, and no muscle set (its calibration,
@@ -81,6 +84,7 @@ import math
 import os
 import platform
 import statistics
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -105,6 +109,12 @@ def parse_args(argv=None):
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--quick", action="store_true", help="small and fast (for the tests)")
     p.add_argument("--skip-muscle", action="store_true", help="pendulum only")
+    p.add_argument(
+        "--solver-compile",
+        action="store_true",
+        help="only time the pendulum solver's compile as this process's first work, print it as "
+        "JSON (what the full run starts a fresh process for)",
+    )
     p.add_argument(
         "--cpu-devices",
         type=int,
@@ -211,6 +221,40 @@ def compiled_batch_call(program, batch):
         return runtime.join_blocks(jax.block_until_ready([compiled(b) for b in blocks]), positions)
 
     return time.perf_counter() - t0, call
+
+
+def pendulum_solver_compile():
+    """Seconds to trace, lower and compile (XLA) the pendulum solver's block program as the
+    first work of a process: what a user's first solve waits on for the solver itself (the
+    first `solve_pendulum` call also compiles its diagnostics and small helpers)."""
+    import jax
+
+    from jaxswing import runtime
+    from jaxswing.problems._pendulum_ocp import batch_solver, pendulum_problem, stack_problems
+
+    program = batch_solver()
+    batch = stack_problems([pendulum_problem("rms", True, 1.0)])
+    blocks, _ = runtime.chunk_blocks(
+        batch, program.rows_per_device, padding_mask=program.padding_mask
+    )
+    fn = program.fn if jax.device_count() == 1 else runtime.sharded_function(program.fn)
+    t0 = time.perf_counter()
+    traced = fn.trace(blocks[0])
+    t1 = time.perf_counter()
+    lowered = traced.lower()
+    t2 = time.perf_counter()
+    lowered.compile()
+    t3 = time.perf_counter()
+    return {"trace_s": t1 - t0, "lower_s": t2 - t1, "xla_s": t3 - t2, "total_s": t3 - t0}
+
+
+def fresh_process_solver_compile(cpu_devices):
+    """`pendulum_solver_compile` in a new process (this one has compiled things already)."""
+    cmd = [sys.executable, __file__, "--solver-compile", "--cpu-devices", str(cpu_devices)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
+    if proc.returncode:
+        raise RuntimeError(f"the solver-compile process failed: {proc.stderr[-2000:]}")
+    return json.loads(proc.stdout)
 
 
 def jaxswing_pendulum(cases, repeats):
@@ -1015,6 +1059,9 @@ def main(argv=None):
 
     from jaxswing.models._leg import DEFAULT_SUBSTEPS
 
+    if args.solver_compile:
+        print(json.dumps(pendulum_solver_compile()))
+        return 0
     quiet = args.json
     info = machine_info()
     log(
@@ -1023,6 +1070,15 @@ def main(argv=None):
         quiet,
     )
     result = {"machine": info, "pendulum_batches": []}
+    log("pendulum solver's block: compiling in a fresh process ...", quiet)
+    compile_fresh = fresh_process_solver_compile(args.cpu_devices)
+    result["pendulum_solver_compile"] = compile_fresh
+    log(
+        "  "
+        + ", ".join(f"{k[:-2]} {v:.2f} s" for k, v in compile_fresh.items() if k != "total_s")
+        + f": {compile_fresh['total_s']:.2f} s",
+        quiet,
+    )
     for batch in args.batches:
         cases = pendulum_cases(batch)
         log(f"pendulum batch {batch}: jaxswing ...", quiet)
