@@ -202,6 +202,20 @@ def compile_seconds():
         jax.monitoring.unregister_event_duration_listener(listen)
 
 
+def _blocks_and_function(program, batch):
+    """`batch`'s blocks and the function that runs one, as `jaxswing.runtime.run_blocks` lays
+    them out (sharded over the devices when there are several): `(blocks, positions, fn)`."""
+    import jax
+
+    from jaxswing import runtime
+
+    blocks, positions = runtime.chunk_blocks(
+        batch, program.rows_per_device, padding_mask=program.padding_mask
+    )
+    fn = program.fn if jax.device_count() == 1 else runtime.sharded_function(program.fn)
+    return blocks, positions, fn
+
+
 def compiled_batch_call(program, batch):
     """(compile seconds, a call on `batch` returning host results): the program's blocks, as
     the library runs them (`jaxswing.runtime.run_blocks`), compiled here so that the compile
@@ -211,10 +225,7 @@ def compiled_batch_call(program, batch):
     from jaxswing import runtime
 
     t0 = time.perf_counter()
-    blocks, positions = runtime.chunk_blocks(
-        batch, program.rows_per_device, padding_mask=program.padding_mask
-    )
-    fn = program.fn if jax.device_count() == 1 else runtime.sharded_function(program.fn)
+    blocks, positions, fn = _blocks_and_function(program, batch)
     compiled = fn.lower(blocks[0]).compile()
 
     def call():
@@ -227,17 +238,10 @@ def pendulum_solver_compile():
     """Seconds to trace, lower and compile (XLA) the pendulum solver's block program as the
     first work of a process: what a user's first solve waits on for the solver itself (the
     first `solve_pendulum` call also compiles its diagnostics and small helpers)."""
-    import jax
-
-    from jaxswing import runtime
     from jaxswing.problems._pendulum_ocp import batch_solver, pendulum_problem, stack_problems
 
-    program = batch_solver()
     batch = stack_problems([pendulum_problem("rms", True, 1.0)])
-    blocks, _ = runtime.chunk_blocks(
-        batch, program.rows_per_device, padding_mask=program.padding_mask
-    )
-    fn = program.fn if jax.device_count() == 1 else runtime.sharded_function(program.fn)
+    blocks, _, fn = _blocks_and_function(batch_solver(), batch)
     t0 = time.perf_counter()
     traced = fn.trace(blocks[0])
     t1 = time.perf_counter()
