@@ -269,8 +269,11 @@ def _machine(problem, params, z0, options, ineq_active):
     def merit(f, c, h, s, mu, nu):
         return f - mu * jnp.sum(jnp.log(s)) + nu * (jnp.sum(jnp.abs(c)) + jnp.sum(jnp.abs(h - s)))
 
+    def dual_residual(grad, jc, jh, y, lam):
+        return grad - jc.T @ y - jh.rmatvec(lam)
+
     def errors(grad, jc, jh, c, h, s, y, lam, mu):
-        r_dual = grad - jc.T @ y - jh.rmatvec(lam)
+        r_dual = dual_residual(grad, jc, jh, y, lam)
         # IPOPT's scaled optimality error: large multipliers inflate the dual residual.
         scale = (
             jnp.maximum(100.0, (jnp.sum(jnp.abs(y)) + jnp.sum(jnp.abs(lam))) / max(m_eq + m_in, 1))
@@ -507,7 +510,7 @@ def _machine(problem, params, z0, options, ineq_active):
         return (
             f,
             jnp.maximum(_amax(c), jnp.max(-h, initial=0.0)),
-            jnp.max(jnp.abs(grad - jc.T @ y - jh.rmatvec(lam))),
+            jnp.max(jnp.abs(dual_residual(grad, jc, jh, y, lam))),
         )
 
     def result(state):
