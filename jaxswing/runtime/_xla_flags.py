@@ -1,4 +1,4 @@
-"""XLA settings for the CPU that shorten compiles and leave the programs as fast.
+"""XLA settings for the CPU: shorter compiles, and small loops run as compiled code.
 
 A sweep's first run waits mostly on XLA compiling its solver programs. On the CPU, two
 settings cut that by a third with no measurable change in run time (docs/performance.md, "XLA flags"):
@@ -7,6 +7,15 @@ settings cut that by a third with no measurable change in run time (docs/perform
   instead of through XLA's MLIR fusion emitters, which cost most for many small kernels;
 - `--xla_backend_optimization_level=1`: LLVM's lighter optimisation pipeline; the kernels are
   small scalar loops that level 3's passes barely improve.
+
+A third shortens the solves themselves, at no cost in compile time:
+
+- `xla_cpu_small_while_loop_byte_threshold=131072` (in `--xla_backend_extra_options`): XLA's
+  CPU runtime dispatches every kernel of a loop's body one at a time, except in loops whose
+  body touches fewer bytes than this (1024 by default), which it compiles into one function.
+  The solvers' inner loops (the interval and step chains of the derivatives, the KKT
+  elimination) touch a few tens of kB; at 128 KiB all of them are compiled whole, and a
+  pendulum solve launches about a fifth as many kernels.
 
 [`prefer_fast_compile`][] adds them to `XLA_FLAGS` before JAX first runs anything (through
 `jaxswing.enable_fast_compile()`, which an entry point calls). A flag the user already sets in
@@ -21,12 +30,16 @@ import os
 import pkgutil
 from collections.abc import MutableMapping
 
-# XLA aborts the process on a flag it does not know: only jaxlib releases checked to have
-# both get them (0.6.0 is the first with the fusion-emitter flag).
+# XLA aborts the process on a flag it does not know: only jaxlib releases checked to take
+# them get them (0.6.0 is the first with the fusion-emitter flag).
 JAXLIB_RANGE = ((0, 6), (0, 11))
 CPU_FLAGS = {"--xla_cpu_use_fusion_emitters": "false"}
-# Applies to every backend, so only where JAX can run on nothing but the CPU.
-CPU_ONLY_FLAGS = {"--xla_backend_optimization_level": "1"}
+# These apply to every backend, so only where JAX can run on nothing but the CPU. (XLA
+# ignores an `xla_` key of the extra options that it does not know; other keys go to LLVM.)
+CPU_ONLY_FLAGS = {
+    "--xla_backend_optimization_level": "1",
+    "--xla_backend_extra_options": "xla_cpu_small_while_loop_byte_threshold=131072",
+}
 
 
 def prefer_fast_compile(environ: MutableMapping[str, str] | None = None) -> list[str]:
