@@ -5,8 +5,9 @@ Two settings are the caller's to make, at the start of the program:
 
 - float64, which every solver needs (it refuses float32 with [`Float64Required`][]):
   `jax.config.update("jax_enable_x64", True)`;
-- optionally, XLA's fast-compile settings for the CPU, before JAX first runs anything:
-  `jaxswing.enable_fast_compile()` (docs/performance.md says what they do).
+- optionally, XLA's settings for the CPU (shorter compiles, small loops compiled whole),
+  before JAX first runs anything: `jaxswing.enable_fast_compile()` (docs/performance.md says
+  what they do).
 
 The subpackages, each with its public API in its `__init__` (docs/architecture.md):
 `models` → `nlp` → `problems` → `profiles` → `pipeline`, with `runtime` for batching.
@@ -45,8 +46,9 @@ from .profiles import export_profile, family_torque, profile_document, reoptimis
 
 
 def enable_fast_compile() -> list[str]:
-    """Add XLA's fast-compile settings for the CPU to `XLA_FLAGS`, which XLA reads when JAX
-    first runs something: call it before that. A flag already in `XLA_FLAGS` stays as it is.
+    """Add XLA's settings for the CPU to `XLA_FLAGS` (two that shorten compiles, one that
+    compiles the solvers' inner loops whole), which XLA reads when JAX first runs something:
+    call it before that. A flag already in `XLA_FLAGS` stays as it is.
 
     **Returns:** the flags added (none once JAX has run, or on a jaxlib not known to take them).
     """

@@ -44,6 +44,7 @@ import matplotlib
 import matplotlib.pyplot as plt
 import numpy as np
 
+import jaxswing
 from hardware_analysis import bridge_log
 from jaxswing.models import N_KNOTS, muscle_states, natural_frequency
 from jaxswing.problems import (
@@ -63,6 +64,9 @@ from jaxswing.profiles import (
     trajectory_fit_data,
 )
 
+# XLA's settings for the CPU (shorter compiles, the solvers' inner loops compiled whole), which
+# XLA reads when JAX first runs something; in a kernel that has run JAX already they do nothing.
+jaxswing.enable_fast_compile()
 # jaxswing's solvers need float64; a program turns it on once, before any JAX array exists.
 jax.config.update("jax_enable_x64", True)
 

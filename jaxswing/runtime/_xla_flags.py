@@ -43,7 +43,7 @@ CPU_ONLY_FLAGS = {
 
 
 def prefer_fast_compile(environ: MutableMapping[str, str] | None = None) -> list[str]:
-    """Add the fast-compile flags to `environ["XLA_FLAGS"]` (default `os.environ`), except
+    """Add the flags above to `environ["XLA_FLAGS"]` (default `os.environ`), except
     those it already names, on a jaxlib known to accept them. XLA reads `XLA_FLAGS` once, when
     JAX first runs something, so once JAX has run, `os.environ` is left as it is.
 
