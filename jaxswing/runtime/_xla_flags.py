@@ -8,7 +8,7 @@ settings cut that by a third with no measurable change in run time (docs/perform
 - `--xla_backend_optimization_level=1`: LLVM's lighter optimisation pipeline; the kernels are
   small scalar loops that level 3's passes barely improve.
 
-A third shortens the solves themselves, at no cost in compile time:
+A third shortens the solves themselves, with compile times within their run-to-run spread:
 
 - `xla_cpu_small_while_loop_byte_threshold=131072` (in `--xla_backend_extra_options`): XLA's
   CPU runtime dispatches every kernel of a loop's body one at a time, except in loops whose
