@@ -132,6 +132,15 @@ def check_prerequisites(args, summary):
             )
 
 
+def same_subject(a: dict, b: dict) -> bool:
+    """Whether two `summary.json` subject records describe the same subject and device. Where
+    the file was read from is not part of it: the same file named by another path (relative,
+    or a moved or copied folder) is the same subject, and an earlier run's results apply."""
+    return {k: v for k, v in a.items() if k != "source"} == {
+        k: v for k, v in b.items() if k != "source"
+    }
+
+
 def prepare_out(out):
     out = Path(out)
     try:
@@ -200,7 +209,7 @@ def main(argv=None):
             summary = {}
     head = pipeline.header(args.freqs, args.smoke, subject)
     earlier = summary.get("config", {}).get("subject")
-    if earlier is not None and earlier != head["config"]["subject"]:
+    if earlier is not None and not same_subject(earlier, head["config"]["subject"]):
         summary = {}  # another subject: nothing of an earlier run applies
     try:
         check_prerequisites(args, summary)

@@ -268,6 +268,30 @@ def test_smoke_robust_stage_on_its_own(smoke, tmp_path):
     assert "robust" in summary["timing"]
 
 
+def test_the_same_subject_file_by_another_path_is_the_same_subject(tmp_path):
+    """An earlier run's results apply to the same subject read from another path (a relative
+    one, a moved folder); a subject that differs in any field is another subject."""
+    import importlib.util
+
+    from jaxswing.models import DEFAULT_SUBJECT_FILE, load_subject
+
+    spec = importlib.util.spec_from_file_location("freq_weight", SCRIPT)
+    freq_weight = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(freq_weight)
+    copy = tmp_path / "elsewhere" / "paper.toml"
+    copy.parent.mkdir()
+    shutil.copy(DEFAULT_SUBJECT_FILE, copy)
+    default = load_subject().describe()
+    moved = load_subject(copy).describe()
+    relative = load_subject(Path(os.path.relpath(DEFAULT_SUBJECT_FILE))).describe()
+    assert moved["source"] != default["source"] != relative["source"]
+    assert freq_weight.same_subject(default, moved) and freq_weight.same_subject(default, relative)
+    heavier = copy.read_text().replace("mass_kg = 80.0", "mass_kg = 81.0")
+    assert heavier != copy.read_text()
+    copy.write_text(heavier)
+    assert not freq_weight.same_subject(default, load_subject(copy).describe())
+
+
 def test_robust_stage_without_profiles_is_refused_in_one_line(tmp_path):
     proc = run("--smoke", "--out", str(tmp_path), "--stages", "robust")
     assert proc.returncode == 2
