@@ -154,6 +154,52 @@ def test_cma_replays_a_generation_s_samples_after_telling_it():
     assert all(any(np.array_equal(x, g) for g in generation) for x in again)
 
 
+_MANY_RUNS_EI = """
+import json, sys
+import jax
+jax.config.update("jax_enable_x64", True)
+import numpy as np
+from jaxswing.hilo import _gp
+runs, n, d, m = 512, 20, 4, 256
+rng = np.random.default_rng(7)
+X = rng.uniform(0, 1, (runs, n, d))
+y = rng.normal(size=(runs, n))
+s = y + 0.3 * rng.normal(size=(runs, n))
+Xc, sc = rng.uniform(0, 1, (m, d)), rng.normal(size=m)
+fits = [_gp.GPFit(1.0, (0.3,) * d, 0.1, 0.0, 0.5, 0.0) for _ in range(runs)]
+ei = _gp.noisy_expected_improvements(fits, X, y, s, Xc, sc, list(range(runs)))
+mean, sd = _gp.posteriors(fits, X, y, s, Xc, sc)
+alone = [
+    (_gp.noisy_expected_improvement(fits[i], X[i], y[i], s[i], Xc, sc, seed=i),
+     *_gp.posterior(fits[i], X[i], y[i], s[i], Xc, sc))
+    for i in (0, 255, 511)
+]
+err = max(
+    float(np.max(np.abs(a - b)))
+    for i, (e, mu, sig) in zip((0, 255, 511), alone)
+    for a, b in ((ei[i], e), (mean[i], mu), (sd[i], sig))
+)
+print(json.dumps({"shape": list(ei.shape), "err": err}))
+"""
+
+
+def test_many_runs_of_noisy_ei_finish_on_every_core():
+    """512 runs in one call, on all the CPU's cores (pinned to one core, the hang this guards
+    against cannot happen): the batched EI and posterior must finish, and equal each run alone.
+    A batched LAPACK call inside the program used to hang XLA's CPU thread pool here (the
+    subprocess and its timeout turn that into a failure)."""
+    import subprocess
+    import sys
+
+    proc = subprocess.run(
+        [sys.executable, "-c", _MANY_RUNS_EI], capture_output=True, text=True, timeout=300
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert out["shape"] == [512, 256]
+    assert out["err"] < 1e-12
+
+
 def test_many_runs_at_once_equal_each_run_alone():
     rng = np.random.default_rng(6)
     family, n = "dismm", 128

@@ -16,8 +16,9 @@ Observations are padded to one of `PAD_ROWS` rows (padding: huge noise, zero res
 adds a constant to the likelihood and nothing to the posterior): a few compiled programs
 serve every session length, which is what keeps a proposal under a second. Every function
 has a many-runs twin (`fit_gps`, `posteriors`, `noisy_expected_improvements`): one program
-`vmap`ped over runs that hold the same number of trials, which is how the benchmark runs
-its thousands of searches; the one-run functions are that program on a batch of one.
+over runs that hold the same number of trials (the fits `vmap`ped, the posterior and the EI
+run by run: `_run_by_run` says why), which is how the benchmark runs its thousands of
+searches; the one-run functions are that program on a batch of one.
 
 Noisy EI (Letham et al. 2019, "Constrained Bayesian optimization with noisy experiments"):
 draw S joint samples of the noise-free cost at the observed points from the posterior; for
@@ -363,16 +364,25 @@ def _posterior(theta, X, y, s, mask, Xc, sc):
     return a + rho * sc + cond.loc, cond.variance
 
 
-# Runs batched; candidates (and their simulation predictions) one per run.
-_posterior_batch = jax.jit(jax.vmap(_posterior))
+def _run_by_run(fn):
+    """`fn` over the leading (run) axis of its arguments, one run after another (`lax.map`).
+
+    Not `vmap`: a batched LAPACK call (Cholesky, triangular solve) on the CPU splits its batch
+    over XLA's intra-op thread pool and blocks its thread until the pieces are done. Two such
+    calls that do not depend on each other run at once, and when they hold every thread of
+    the pool, neither piece can run: on a 2-core machine the noisy EI's program (tinygp's
+    conditioning beside the exact one) hung from about 56 runs in a call (docs/hilo.md). One
+    run at a time, every call is unbatched and runs on its own thread, in the same time."""
+    return jax.jit(lambda *args: jax.lax.map(lambda row: fn(*row), args))
+
+
+# Candidates (and their simulation predictions) one per run.
+_posterior_batch = _run_by_run(_posterior)
 
 
 def _in_chunks(program, *arrays):
     """`program` over the runs (leading axis) of `arrays`, `CHUNK_RUNS` at a time, the last
-    chunk padded with copies of its first run: one compiled shape for any number of runs.
-    (On this project's 2-core machine, a process on both cores stalled inside XLA's CPU
-    runtime on the EI program from about 56 runs in one call, and on 500 runs in chunks
-    too; pinned to one core it ran. docs/hilo.md, "Benchmark".)"""
+    chunk padded with copies of its first run: one compiled shape for any number of runs."""
     runs = arrays[0].shape[0]
     size = min(runs, CHUNK_RUNS)
     parts = []
@@ -460,7 +470,7 @@ def _noisy_ei(theta, X, y, s, mask, Xc, sc, normals):
     return jnp.mean(_ei(mu_c, sd_c[None, :], best[:, None]), axis=0)
 
 
-_noisy_ei_batch = jax.jit(jax.vmap(_noisy_ei))
+_noisy_ei_batch = _run_by_run(_noisy_ei)
 
 
 def noisy_expected_improvements(fits, X, y, s, Xc, sc, seeds):
