@@ -372,7 +372,8 @@ def _run_by_run(fn):
     calls that do not depend on each other run at once, and when they hold every thread of
     the pool, neither piece can run: on a 2-core machine the noisy EI's program (tinygp's
     conditioning beside the exact one) hung from about 56 runs in a call (docs/hilo.md). One
-    run at a time, every call is unbatched and runs on its own thread, in the same time."""
+    run at a time, every call is unbatched and runs on its own thread; on one core that took
+    as long as the `vmap`ped program."""
     return jax.jit(lambda *args: jax.lax.map(lambda row: fn(*row), args))
 
 
