@@ -155,7 +155,7 @@ def test_cma_replays_a_generation_s_samples_after_telling_it():
 
 
 _MANY_RUNS_EI = """
-import json, sys
+import json
 import jax
 jax.config.update("jax_enable_x64", True)
 import numpy as np
