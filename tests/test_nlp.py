@@ -340,11 +340,16 @@ def test_curvature_colouring_recovers_every_entry(seed):
     rng = np.random.default_rng(seed)
     m = int(rng.integers(1, 12))
     pairs = [(i, j) for i in range(m) for j in range(i, m) if rng.random() < 0.3]
-    seeds, rows, cols, mask = _derivatives.curvature_colouring(pairs, m)
+    seeds, recovery = _derivatives.curvature_colouring(pairs, m)
     assert seeds.shape[1] <= m and np.all(seeds.sum(axis=1) == 1)
+    mask = np.zeros((m, m))
+    for i, j in pairs:
+        mask[i, j] = mask[j, i] = 1.0
     h = rng.normal(size=(m, m)) * mask
     h = h + h.T
-    np.testing.assert_array_equal((h @ seeds)[rows, cols] * mask, h)
+    # One source per nonzero entry, none for the structural zeros.
+    np.testing.assert_array_equal(recovery.sum(axis=1), mask.reshape(-1))
+    np.testing.assert_array_equal((recovery @ (h @ seeds).reshape(-1)).reshape(m, m), h)
 
 
 def test_an_arrow_pattern_takes_two_colours_not_one_per_column():

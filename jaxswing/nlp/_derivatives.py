@@ -277,10 +277,10 @@ class _Shooting:
 
         colouring = None
         if self.p.field_curvature is not None:
-            seeds, rows, cols, mask = curvature_colouring(self.p.field_curvature, nx + nv)
+            seeds, recovery = curvature_colouring(self.p.field_curvature, nx + nv)
             # Colour by colour only where that is fewer products than the directions.
             if seeds.shape[1] < (n if project else nx + nv):
-                colouring = jnp.asarray(seeds, z.dtype), rows, cols, jnp.asarray(mask, z.dtype)
+                colouring = jnp.asarray(seeds, z.dtype), jnp.asarray(recovery, z.dtype)
 
         def node_curvature(v_k, sens_k, y, t, s, mu, y_sens):
             tangents = jnp.concatenate([y_sens, inputs])  # ∂(y, v_k)/∂ξ_k
@@ -291,8 +291,9 @@ class _Shooting:
             hvp = jax.vmap(lambda d: jax.jvp(grad, (w,), (d,))[1], in_axes=1, out_axes=1)
             if colouring is None:
                 return tangents.T @ hvp(tangents)
-            seeds, rows, cols, mask = colouring
-            h_w = hvp(seeds)[rows, cols] * mask  # ∇²_w(μ·f), (n_x + n_v)²
+            seeds, recovery = colouring
+            m = w.shape[0]
+            h_w = (recovery @ hvp(seeds).reshape(-1)).reshape(m, m)  # ∇²_w(μ·f)
             return tangents.T @ h_w @ tangents
 
         per_node = _at_nodes(node_curvature, (v, sens), y, t, s, mu, y_sens)
@@ -390,7 +391,10 @@ def curvature_colouring(pairs, m):
     columns first, under exactly that condition (a symmetric "star"-like colouring, as in
     Gebremedhin, Manne & Pothen, SIAM Review 2005).
 
-    **Returns:** `(seeds, rows, cols, mask)` as numpy arrays: H = (H·D)[rows, cols] · mask.
+    **Returns:** `(seeds, recovery)` as numpy arrays: D (m, c) and the 0/1 matrix R (m², m·c)
+    with vec(H) = R · vec(H·D), row-major. H is recovered by this product rather than by
+    indexing H·D: XLA fuses a gather's operand into it, and so recomputes the field's second
+    derivatives (its sines) once per entry read; a dot's operands stay computed once.
     """
     pattern = np.zeros((m, m), bool)
     for i, j in pairs:
@@ -416,10 +420,12 @@ def curvature_colouring(pairs, m):
             colour[j] += 1
     seeds = np.zeros((m, colour.max() + 1))
     seeds[np.arange(m), colour] = 1.0
-    rows, cols = np.zeros((m, m), int), np.zeros((m, m), int)
+    c = seeds.shape[1]
+    recovery = np.zeros((m * m, m * c))
     for i, j in zip(*np.nonzero(pattern)):
-        rows[i, j], cols[i, j] = source(i, j)
-    return seeds, rows, cols, pattern.astype(float)
+        row, col = source(i, j)
+        recovery[i * m + j, row * c + col] = 1.0
+    return seeds, recovery
 
 
 def _at_nodes(fn, per_interval, *nodes):
