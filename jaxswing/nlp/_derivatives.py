@@ -156,8 +156,12 @@ class _Shooting:
         return self.p.vector_field(t, y, v_k, s, self.params)
 
     def _field_jacobian(self, v_k, y, t, s):
-        """∂f/∂(y, v_k) at a stage point, (n_x, n_x + n_v)."""
-        jy, jv = jax.jacfwd(self._field_at, argnums=(1, 0))(v_k, y, t, s)
+        """∂f/∂(y, v_k) at a stage point, (n_x, n_x + n_v).
+
+        In reverse mode: with forward mode's basis of tangents, XLA fused the field's shared
+        factors (the pendulum's cos θ) into every column of the result and recomputed them
+        there, about 3.4 times as many cosines per solve (docs/solver.md)."""
+        jy, jv = jax.jacrev(self._field_at, argnums=(1, 0))(v_k, y, t, s)
         return jnp.concatenate([jy, jv], axis=1)
 
     def _interval_jacobians(self, states, v):
