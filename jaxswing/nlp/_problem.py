@@ -116,9 +116,9 @@ class ShootingProblem:
 
     Optionally, `unroll` writes an interval's S RK4 steps (4 stages each) as straight-line
     code instead of two nested loops: the same arithmetic, in one kernel instead of 4·S loop
-    passes of a few tiny kernels each, which on a CPU is most of a line-search trial's time
-    for a small field (the pendulum). The program then holds 4·S copies of the field: only
-    for fields that cost little to compile (not the muscle leg).
+    passes of a few tiny kernels each. The program then holds 4·S copies of the field. Where
+    XLA compiles the loops whole anyway (`jaxswing.enable_fast_compile()`) it gains nothing:
+    the pendulum ran 1.2× slower with it and compiled 2.5× slower (docs/solver.md).
     """
 
     vector_field: Callable

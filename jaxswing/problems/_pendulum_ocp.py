@@ -167,8 +167,8 @@ def shooting_problem(config: DiscreteConfig = DiscreteConfig()) -> nlp.ShootingP
         path_constraints=path_constraints,
         # w = (θ, ω, v): only gravity's sin θ is curved, and nothing in the small-angle model
         field_curvature=() if config.linearised else ((0, 0),),
-        # unroll=True (straight-line RK4 steps) is not on: its run-time gain is unmeasured and
-        # it lengthened the compile in the one (loaded-machine) measurement (docs/solver.md).
+        # unroll=True (straight-line RK4 steps) is not on: 1.2x slower to run and 2.5x slower
+        # to compile, measured quiet (docs/solver.md, "Levers measured").
     )
 
 
