@@ -160,7 +160,7 @@ class _Shooting:
 
         In reverse mode: with forward mode's basis of tangents, XLA fused the field's shared
         factors (the pendulum's cos θ) into every column of the result and recomputed them
-        there, about 3.4 times as many cosines per solve (docs/solver.md)."""
+        there: 3–4 times as many cosines per solve (docs/solver.md)."""
         jy, jv = jax.jacrev(self._field_at, argnums=(1, 0))(v_k, y, t, s)
         return jnp.concatenate([jy, jv], axis=1)
 
