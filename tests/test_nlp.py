@@ -8,6 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from jaxswing.models import RK4_A, RK4_B
 from jaxswing.nlp import _derivatives, _linalg
 from jaxswing.nlp import _problem as nlp_problem
 from jaxswing.nlp import _solver as nlp
@@ -149,6 +150,62 @@ def test_ensemble_derivatives_equal_the_black_box():
     # The members' parameters matter (else the test could not tell the members apart).
     y = np.asarray(ensemble.member_outputs(z, p))
     assert np.ptp(y[:, 0]) > 1e-2 * np.max(np.abs(y[:, 0])), y
+
+
+def test_kept_states_are_the_solutions_rollout():
+    """`keep_states` returns the states of the last iterate's rollout: a shooting problem's,
+    every member's of an ensemble, None for a black box or by default."""
+    ensemble = _damped_pendulum_ensemble()
+    z0, p = jnp.array([1.0, 0.5, 0.0]), jnp.array([0.2, 3.0, 8.0])
+    keep = nlp.SolverOptions(keep_states=True)
+    solved = jax.jit(lambda z, p: nlp.solve(ensemble, z, p, keep))(z0, p)
+    assert bool(solved.converged)
+    rollout = jax.vmap(lambda q: ensemble.member.rollout(solved.z[:2], q))(p)
+    assert solved.states.shape == rollout.shape == (3, 6, 6, 2)
+    np.testing.assert_allclose(solved.states, rollout, rtol=0, atol=1e-14)
+    assert jax.jit(lambda z, p: nlp.solve(ensemble, z, p))(z0, p).states is None
+    black_box = jax.jit(lambda z, p: nlp.solve(lambda z, p: ensemble(z, p), z, p, keep))(z0, p)
+    assert black_box.states is None
+
+    config = DiscreteConfig(substeps=6)
+    shooting, q = shooting_problem(config), pendulum_problem("rms", True, 1.1)
+    z, active = initial_guess(q, config), active_rows(q, config)
+    solved = jax.jit(lambda z: nlp.solve(shooting, z, q, keep, ineq_active=active))(z)
+    assert bool(solved.converged) and int(solved.iterations) > 2
+    np.testing.assert_allclose(solved.states, shooting.rollout(solved.z, q), rtol=0, atol=1e-14)
+
+
+def test_rollout_stage_points_are_where_the_field_was_evaluated():
+    """`rollout(points=True)` gives each RK4 step's four stage points, rolled or unrolled: the
+    field's values there are the step's slopes (k_1 at the step's start, y_j = x + a_j·h·k_{j−1}),
+    and the grid states are the same as without them."""
+    import dataclasses
+
+    config = DiscreteConfig(substeps=5, interpolation="linear")
+    rolled = shooting_problem(config)
+    p = pendulum_problem("rms", False, 0.9)
+    z = initial_guess(p, config) + 0.3 * jnp.sin(1.7 * jnp.arange(config.n_knots + 1.0))
+    v = rolled.interval_inputs(z, p)
+    h = rolled.interval_length(p) / config.substeps
+    for problem in (rolled, dataclasses.replace(rolled, unroll=True)):
+        states, (t, y, s) = jax.jit(lambda z, q=problem: q.rollout(z, p, points=True))(z)
+        np.testing.assert_array_equal(states, rolled.rollout(z, p))
+        assert t.shape == s.shape == (config.n_knots, config.substeps, 4)
+        assert y.shape == (config.n_knots, config.substeps, 4, 2)
+        vk = jnp.broadcast_to(v[:, None, None, :], (*t.shape, v.shape[1]))
+        field = jax.vmap(lambda t, y, vk, s, q=problem: q.vector_field(t, y, vk, s, p))
+        k = field(t.ravel(), y.reshape(-1, 2), vk.reshape(-1, v.shape[1]), s.ravel())
+        k = k.reshape(y.shape)
+        np.testing.assert_allclose(y[:, :, 0], states[:, :-1], rtol=0, atol=1e-15)
+        for j, a in enumerate(RK4_A[1:], start=1):
+            np.testing.assert_allclose(
+                y[:, :, j], y[:, :, 0] + a * h * k[:, :, j - 1], rtol=0, atol=1e-13
+            )
+        # The step's end from those slopes is the next grid state.
+        ends = y[:, :, 0] + h * jnp.einsum("j,kijx->kix", jnp.asarray(RK4_B), k)
+        np.testing.assert_allclose(ends, states[:, 1:], rtol=0, atol=1e-13)
+        starts = np.broadcast_to(np.arange(config.substeps) / config.substeps, s.shape[:2])
+        np.testing.assert_allclose(s[:, :, 0], starts, rtol=0, atol=1e-15)
 
 
 def test_ensemble_solve_equals_black_box_solve():

@@ -125,18 +125,22 @@ def rk4_interval(vector_field, state, t0, dt, u0, u1, substeps, args):
     return rk4_steps(field, state, t0, dt, substeps)
 
 
-def rk4_steps(field, state, t0, dt, substeps):
+def rk4_steps(field, state, t0, dt, substeps, points=False):
     """`substeps` classic RK4 steps over [t0, t0 + dt] of dx/dt = field(t, x, s), s ∈ [0, 1]
     the fraction of the interval: the states (substeps + 1, n_state). The stage points are
-    those of [`rk4_stages`][]."""
+    those of [`rk4_stages`][]; with `points`, also those points (t, y, s), shapes
+    (substeps, 4), (substeps, 4, n_state) and (substeps, 4)."""
 
     def step(x, i):
-        stages = rk4_stages(field, x, t0, dt, substeps, i)
+        out = rk4_stages(field, x, t0, dt, substeps, i, points)
+        stages = out[0] if points else out
         x_next = x + (dt / substeps) / 6 * (stages[0] + 2 * stages[1] + 2 * stages[2] + stages[3])
-        return x_next, x_next
+        return x_next, (x_next, out[1]) if points else x_next
 
-    _, xs = jax.lax.scan(step, state, jnp.arange(substeps))
-    return jnp.concatenate([state[None], xs], axis=0)
+    _, out = jax.lax.scan(step, state, jnp.arange(substeps))
+    xs, at = out if points else (out, None)
+    states = jnp.concatenate([state[None], xs], axis=0)
+    return (states, at) if points else states
 
 
 # Classic RK4: stage j is evaluated at x + RK4_A[j]·h·k_{j-1}, time t + RK4_A[j]·h; the step

@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..models import RK4_A, RK4_B, rk4_stages
+from ..models import RK4_A, RK4_B
 from ._problem import EnsembleProblem, ShootingProblem, _at_grid_points
 
 
@@ -39,6 +39,10 @@ class _BlackBox:
 
     def values(self, z):
         return self.fch(z), ()
+
+    @staticmethod
+    def states(payload):
+        return None
 
     def derivatives(self, z, cache):
         return self.fch(z), jax.jacfwd(self.fch)(z), (), ()
@@ -92,21 +96,31 @@ class _Shooting:
         return jnp.concatenate([c, h])
 
     def values(self, z):
-        states = self.p.rollout(z, self.params)
-        return self._values(z, states), states
+        """The problem's values at z and what its derivatives there reuse (`derivatives`'s
+        `rollout`): the states and the stage points."""
+        rollout = self.p.rollout(z, self.params, points=True)
+        return self._values(z, rollout[0]), rollout
+
+    @staticmethod
+    def states(rollout):
+        """The states of `values`'s rollout."""
+        return rollout[0]
 
     @staticmethod
     def _state_sensitivities(jac_int, sens):
         return jnp.einsum("kiab,kbn->nkia", jac_int, sens)  # (n, N, S+1, n_x)
 
-    def derivatives(self, z, states):
-        if states is None:
-            states = self.p.rollout(z, self.params)
+    def derivatives(self, z, rollout):
+        """Values and first derivatives at z from its `rollout` (`values`'s, or None to
+        compute it), and the cache `hessian` reuses."""
+        if rollout is None:
+            rollout = self.p.rollout(z, self.params, points=True)
+        states, points = rollout
         n = z.shape[0]
         v = self.p.interval_inputs(z, self.params)
         nx = states.shape[-1]
         ks = jnp.arange(states.shape[0])
-        jac_int, nodes = self._interval_jacobians(states, v)  # (N, S+1, n_x, n_x + n_v)
+        jac_int, nodes = self._interval_jacobians(v, points)  # (N, S+1, n_x, n_x + n_v)
 
         def chain(dx, inputs):
             jk, vzk = inputs
@@ -164,31 +178,22 @@ class _Shooting:
         jy, jv = jax.jacrev(self._field_at, argnums=(1, 0))(v_k, y, t, s)
         return jnp.concatenate([jy, jv], axis=1)
 
-    def _interval_jacobians(self, states, v):
+    def _interval_jacobians(self, v, points):
         """J_k[i] = ∂X[k][i]/∂ξ_k (N, S+1, n_x, n_x + n_v), stage by stage.
 
-        Every RK4 stage point (t, y, s) of every step is recomputed from the grid states at
-        once, the field's Jacobian F = ∂f/∂(y, v_k) taken there at once, and the
-        sensitivities chained through the steps by the RK4 recurrence (small products). The
-        stage points, the field's Jacobians there and the points' sensitivities ∂y/∂ξ_k are
-        what the Hessian needs (`nodes`)."""
-        n_int, s1, nx = states.shape
+        The field's Jacobian F = ∂f/∂(y, v_k) is taken at every RK4 stage point (t, y, s) of
+        the rollout at once, and the sensitivities chained through the steps by the RK4
+        recurrence (small products). The stage points are the rollout's own (recomputed from
+        the grid states, side by side, they took 2–4 % of a pendulum solve: docs/solver.md).
+        The stage points, the field's Jacobians there and the points' sensitivities ∂y/∂ξ_k
+        are what the Hessian needs (`nodes`)."""
+        t, y, s = points  # (N, S, 4), (N, S, 4, n_x), (N, S, 4)
+        n_int, steps, _, nx = y.shape
         nv = v.shape[1]
         m = nx + nv
-        steps = s1 - 1
-        dt = self.p.interval_length(self.params)
-        h = dt / steps
-
-        def stage_points(x, v_k, k, i):
-            field = lambda t, y, s: self.p.vector_field(t, y, v_k, s, self.params)
-            return rk4_stages(field, x, k * dt, dt, steps, i, points=True)[1]
-
-        ks, iis = jnp.arange(n_int), jnp.arange(steps)
-        t, y, s = jax.vmap(jax.vmap(stage_points, (0, None, None, 0)), (0, 0, 0, None))(
-            states[:, :-1], v, ks, iis
-        )  # (N, S, 4), (N, S, 4, n_x), (N, S, 4)
+        h = self.p.interval_length(self.params) / steps
         jac_f = _at_nodes(self._field_jacobian, (v,), y, t, s)  # (N, S, 4, n_x, m)
-        inputs = jnp.broadcast_to(jnp.eye(nv, m, nx, dtype=states.dtype), (n_int, nv, m))
+        inputs = jnp.broadcast_to(jnp.eye(nv, m, nx, dtype=y.dtype), (n_int, nv, m))
 
         def chain(x_sens, jac_i):  # x_sens (N, n_x, m): ∂x_i/∂ξ; jac_i (N, 4, n_x, m)
             def stage(j, y_sens):
@@ -201,7 +206,7 @@ class _Shooting:
             x_next = x_sens + h * sum(b * k for b, k in zip(RK4_B, slopes))
             return x_next, (x_next, jnp.stack(y_sens, 1))
 
-        first = jnp.broadcast_to(jnp.eye(nx, m, dtype=states.dtype), (n_int, nx, m))
+        first = jnp.broadcast_to(jnp.eye(nx, m, dtype=y.dtype), (n_int, nx, m))
         _, (x_sens, y_sens) = jax.lax.scan(chain, first, jac_f.swapaxes(0, 1))
         jac_int = jnp.concatenate([first[:, None], x_sens.swapaxes(0, 1)], axis=1)
         return jac_int, (t, y, s, jac_f, y_sens.swapaxes(0, 1))  # y_sens (N, S, 4, n_x, m)
@@ -355,19 +360,26 @@ class _Ensemble:
 
     def values(self, z):
         zm = self._zm(z)
-        y, states = jax.vmap(lambda mp: self._member(mp).values(zm))(self.member_params)
-        return self._combine(z, y), states
+        y, rollouts = jax.vmap(lambda mp: self._member(mp).values(zm))(self.member_params)
+        return self._combine(z, y), rollouts
 
-    def derivatives(self, z, states):
+    @staticmethod
+    def states(rollouts):
+        """Every member's states, (S, N, S+1, n_x)."""
+        return rollouts[0]
+
+    def derivatives(self, z, rollouts):
         zm = self._zm(z)
-        if states is None:
-            states = jax.vmap(lambda mp: self.p.member.rollout(zm, mp))(self.member_params)
+        if rollouts is None:
+            rollouts = jax.vmap(lambda mp: self.p.member.rollout(zm, mp, points=True))(
+                self.member_params
+            )
 
-        def one(mp, st):
-            values, jac, _, cache = self._member(mp).derivatives(zm, st)
+        def one(mp, rollout):
+            values, jac, _, cache = self._member(mp).derivatives(zm, rollout)
             return values, jac, cache
 
-        y, jac_y, caches = jax.vmap(one)(self.member_params, states)  # jac_y (S, m_y, n_m)
+        y, jac_y, caches = jax.vmap(one)(self.member_params, rollouts)  # jac_y (S, m_y, n_m)
         values, lin = jax.linearize(self._combine, z, y)
         n = z.shape[0]
         y_z = jnp.einsum("sma,an->nsm", jac_y, self.pz)

@@ -104,6 +104,8 @@ class SolverOptions:
       `LINE_SEARCH_FAILURE` (a label only: it stops nothing).
     - `multiplier_limit`: multipliers beyond it, while the constraints are violated by more
       than `tol_constraint`, stop the problem as `INFEASIBLE`.
+    - `keep_states`: return the states of the last iterate's rollout (`NLPResult.states`),
+      for a caller that would roll the solution out again.
     """
 
     max_iterations: int = 150
@@ -119,6 +121,7 @@ class SolverOptions:
     damping_min: float = 1e-6
     failed_searches: int = 3
     multiplier_limit: float = 1e20
+    keep_states: bool = False
 
 
 class SolverResult(enum.IntEnum):
@@ -164,6 +167,10 @@ class NLPResult:
     - `converged`: whether the convergence test passed.
     - `result`: why it stopped, a [`SolverResult`][] code (int32; compare with
       `SolverResult.CONVERGED` etc.).
+    - `states`: with `SolverOptions.keep_states`, the states of z's rollout: a
+      [`ShootingProblem`][]'s (N, S+1, n_x), an [`EnsembleProblem`][]'s for each member
+      (S, N, S+1, n_x); otherwise, and for a black box, None. Not meaningful for a padding
+      row.
     """
 
     z: jax.Array
@@ -175,6 +182,7 @@ class NLPResult:
     dual_infeasibility: jax.Array
     converged: jax.Array
     result: jax.Array
+    states: Any = None
 
 
 jax.tree_util.register_dataclass(
@@ -197,7 +205,7 @@ class _State(NamedTuple):
     converged: jax.Array  # the convergence test passed at z
     stopped: jax.Array  # the problem iterates no further
     report: Any  # (f, max violation, max dual residual) at z (zeros before the first pass)
-    payload: Any  # what the accepted trial computed for z (the shooting states) or ()
+    payload: Any  # what the accepted trial computed for z (the states and stage points) or ()
     damping: jax.Array  # the Levenberg damping ρ of the next Hessian
     result: jax.Array  # a `SolverResult` code, final once `stopped`
     failed_searches: jax.Array  # line searches in a row that accepted no trial
@@ -525,6 +533,7 @@ def _machine(problem, params, z0, options, ineq_active):
             dual_infeasibility=dual_infeasibility,
             converged=state.converged,
             result=state.result,
+            states=ev.states(state.payload) if o.keep_states else None,
         )
 
     return init, body, result
