@@ -59,9 +59,12 @@ difference of the optimal costs against CasADi/IPOPT (`max_rel_cost_diff`: jaxsw
 `--json` prints one JSON object: `pendulum` holds the largest batch's figures (keys `batch`,
 `jaxswing_s_per_problem`, `casadi_s_per_problem`, `scipy_s_per_problem`,
 `jaxswing_compile_s`, `ratio_vs_casadi`, `ratio_vs_scipy`, `max_rel_cost_diff`, ...) and
-`pendulum_batches` the list of all batches; `pendulum_solver_compile` the seconds the
-pendulum solver's block took to trace, lower and compile (XLA) as the first work of a fresh
-process (`trace_s`, `lower_s`, `xla_s`, `total_s`; `--solver-compile` is that process);
+`pendulum_batches` the list of all batches; `pendulum_solver_compile` the seconds each of the
+pendulum solver's two block programs took to trace, lower and compile (XLA) as the first work
+of a fresh process (`no_rows`: the program for problems without inequality rows, which
+`solve_pendulum` solves the general minimum-RMS ones with; `all_rows`: the one with every
+row, for the others; each `trace_s`, `lower_s`, `xla_s`, `total_s`; `--solver-compile ROWS`
+is that process);
 `muscle` the same keys for the muscle set
 (`scipy_s_per_problem` is null when `--muscle-scipy-max 0`); `machine` the platform, jax and
 jaxlib versions and date. `--quick` is the small version the test suite runs (~20 s):
@@ -111,9 +114,10 @@ def parse_args(argv=None):
     p.add_argument("--skip-muscle", action="store_true", help="pendulum only")
     p.add_argument(
         "--solver-compile",
-        action="store_true",
-        help="only time the pendulum solver's compile as this process's first work, print it as "
-        "JSON (what the full run starts a fresh process for)",
+        choices=SOLVER_PROGRAMS,
+        help="only time the compile of the pendulum solver's program for problems with no "
+        "inequality rows or with all, as this process's first work, print it as JSON (what the "
+        "full run starts a fresh process for)",
     )
     p.add_argument(
         "--cpu-devices",
@@ -234,14 +238,28 @@ def compiled_batch_call(program, batch):
     return time.perf_counter() - t0, call
 
 
-def pendulum_solver_compile():
-    """Seconds to trace, lower and compile (XLA) the pendulum solver's block program as the
-    first work of a process: what a user's first solve waits on for the solver itself (the
-    first `solve_pendulum` call also compiles its diagnostics and small helpers)."""
-    from jaxswing.problems._pendulum_ocp import batch_solver, pendulum_problem, stack_problems
+# The pendulum solver's block programs that `solve_pendulum` runs: for problems without
+# inequality rows (a general minimum-RMS one) and with every row (a positive-work one).
+SOLVER_PROGRAMS = ("no_rows", "all_rows")
 
-    batch = stack_problems([pendulum_problem("rms", True, 1.0)])
-    blocks, _, fn = _blocks_and_function(batch_solver(), batch)
+
+def pendulum_solver_compile(rows):
+    """Seconds to trace, lower and compile (XLA) one of the pendulum solver's block programs
+    (`SOLVER_PROGRAMS`) as the first work of a process: what a user's first solve waits on for
+    the solver itself (the first `solve_pendulum` call also compiles its diagnostics and small
+    helpers, and a call with both kinds of problem both programs, side by side)."""
+    from jaxswing.problems._pendulum_ocp import (
+        ALL_ROWS,
+        NO_ROWS,
+        batch_solver,
+        pendulum_problem,
+        stack_problems,
+    )
+
+    every = rows == "all_rows"
+    batch = stack_problems([pendulum_problem("rms", every, 1.0)])
+    program = batch_solver(rows=ALL_ROWS if every else NO_ROWS)
+    blocks, _, fn = _blocks_and_function(program, batch)
     t0 = time.perf_counter()
     traced = fn.trace(blocks[0])
     t1 = time.perf_counter()
@@ -252,9 +270,9 @@ def pendulum_solver_compile():
     return {"trace_s": t1 - t0, "lower_s": t2 - t1, "xla_s": t3 - t2, "total_s": t3 - t0}
 
 
-def fresh_process_solver_compile(cpu_devices):
+def fresh_process_solver_compile(rows, cpu_devices):
     """`pendulum_solver_compile` in a new process (this one has compiled things already)."""
-    cmd = [sys.executable, __file__, "--solver-compile", "--cpu-devices", str(cpu_devices)]
+    cmd = [sys.executable, __file__, "--solver-compile", rows, "--cpu-devices", str(cpu_devices)]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
     if proc.returncode:
         raise RuntimeError(f"the solver-compile process failed: {proc.stderr[-2000:]}")
@@ -1064,7 +1082,7 @@ def main(argv=None):
     from jaxswing.models._leg import DEFAULT_SUBSTEPS
 
     if args.solver_compile:
-        print(json.dumps(pendulum_solver_compile()))
+        print(json.dumps(pendulum_solver_compile(args.solver_compile)))
         return 0
     quiet = args.json
     info = machine_info()
@@ -1074,15 +1092,17 @@ def main(argv=None):
         quiet,
     )
     result = {"machine": info, "pendulum_batches": []}
-    log("pendulum solver's block: compiling in a fresh process ...", quiet)
-    compile_fresh = fresh_process_solver_compile(args.cpu_devices)
-    result["pendulum_solver_compile"] = compile_fresh
-    log(
-        "  "
-        + ", ".join(f"{k[:-2]} {v:.2f} s" for k, v in compile_fresh.items() if k != "total_s")
-        + f": {compile_fresh['total_s']:.2f} s",
-        quiet,
-    )
+    result["pendulum_solver_compile"] = {}
+    for rows in SOLVER_PROGRAMS:
+        log(f"pendulum solver's block ({rows}): compiling in a fresh process ...", quiet)
+        compile_fresh = fresh_process_solver_compile(rows, args.cpu_devices)
+        result["pendulum_solver_compile"][rows] = compile_fresh
+        log(
+            "  "
+            + ", ".join(f"{k[:-2]} {v:.2f} s" for k, v in compile_fresh.items() if k != "total_s")
+            + f": {compile_fresh['total_s']:.2f} s",
+            quiet,
+        )
     for batch in args.batches:
         cases = pendulum_cases(batch)
         log(f"pendulum batch {batch}: jaxswing ...", quiet)

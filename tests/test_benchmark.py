@@ -53,11 +53,12 @@ def test_quick_run_prints_the_json_and_the_costs_agree():
     ):
         assert p[k] > 0
     assert out["muscle"]["skipped"] == "--quick"
-    compile_s = out["pendulum_solver_compile"]
-    assert set(compile_s) == {"trace_s", "lower_s", "xla_s", "total_s"}
-    assert min(compile_s.values()) > 0
-    parts = compile_s["trace_s"] + compile_s["lower_s"] + compile_s["xla_s"]
-    assert abs(compile_s["total_s"] - parts) < 1e-6
+    assert set(out["pendulum_solver_compile"]) == {"no_rows", "all_rows"}
+    for compile_s in out["pendulum_solver_compile"].values():
+        assert set(compile_s) == {"trace_s", "lower_s", "xla_s", "total_s"}
+        assert min(compile_s.values()) > 0
+        parts = compile_s["trace_s"] + compile_s["lower_s"] + compile_s["xla_s"]
+        assert abs(compile_s["total_s"] - parts) < 1e-6
 
 
 def test_casadi_muscle_model_is_jaxswings():

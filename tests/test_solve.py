@@ -13,11 +13,16 @@ from jaxswing.nlp._solver import SolverOptions
 from jaxswing.problems._pendulum_ocp import (
     _SMALL_BLOCK,
     DiscreteConfig,
+    Rows,
     _problem,
     active_rows,
     initial_guess,
     pendulum_problem,
+    rows_of,
+    shooting_problem,
     solve_pendulum,
+    stack_problems,
+    trajectory_of,
 )
 
 
@@ -90,6 +95,48 @@ def test_batch_equals_one_by_one():
         (alone,) = solve_pendulum([p])
         np.testing.assert_allclose(b["torque_nm"], alone["torque_nm"], rtol=0, atol=1e-9)
         assert b["iterations"] == alone["iterations"]
+
+
+def test_problems_without_inequality_rows_are_solved_as_by_the_program_with_every_row():
+    """`solve_pendulum` solves the problems without inequality rows (general, not peak) by a
+    program without them, and the others by the program with every row: each result is the
+    all-rows program's, in the problems' order, with the diagnostics of its own solution."""
+    import jax
+
+    from jaxswing.problems._pendulum_ocp import batch_solver
+
+    cases = [("rms", False, 0.8), ("peak", True, 0.9), ("jerk", False, 1.1), ("peak", False, 1.2)]
+    problems = [pendulum_problem(c, pw, k) for c, pw, k in cases]
+    out = solve_pendulum(problems)
+    full = jax.device_get(runtime.run_blocks(batch_solver(), stack_problems(problems)))
+    for i, (r, p) in enumerate(zip(out, problems)):
+        assert r["converged"] and bool(full.converged[i])
+        assert r["iterations"] == int(full.iterations[i])
+        np.testing.assert_allclose(r["torque_nm"], full.z[i, :-1], rtol=0, atol=1e-9)
+        traj = trajectory_of(jnp.asarray(r["torque_nm"]), p)
+        np.testing.assert_allclose(r["theta_rad"], traj.state[:, 0, 0], rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("rows", [Rows(False, False), Rows(True, False), Rows(False, True)])
+def test_a_program_without_a_family_of_rows_has_the_others(rows):
+    """`shooting_problem(config, rows)` is the problem with every row less the families `rows`
+    leaves out, which a problem of those families does not have (constant rows)."""
+    config = DiscreteConfig(substeps=6)
+    p = pendulum_problem("peak" if rows.peak else "rms", rows.positive_work, 0.9)
+    assert rows_of(stack_problems([p])) == [rows]
+    z = initial_guess(p, config) + 7.0  # far from every row's constant
+    f, c, h = shooting_problem(config)(z, p)
+    f_part, c_part, h_part = shooting_problem(config, rows)(z, p)
+    n, grid = config.n_knots, config.n_knots * (config.substeps + 1)
+    family = np.concatenate([np.full(n, True), np.full(2 * n, False), np.full(grid, True)])
+    kept = np.where(family, rows.positive_work, rows.peak)
+    assert f_part == f
+    np.testing.assert_array_equal(c_part, c)
+    np.testing.assert_array_equal(h_part, np.asarray(h)[kept])
+    np.testing.assert_array_equal(np.asarray(h)[~kept], 1.0)
+    part_active = active_rows(p, config, rows)
+    np.testing.assert_array_equal(part_active, np.asarray(active_rows(p, config))[kept])
+    assert h_part.shape[0] == (0 if rows == Rows(False, False) else int(np.sum(kept)))
 
 
 def test_small_and_large_calls_report_the_same_diagnostics():

@@ -8,13 +8,15 @@ t = T (where ω = 0), which together give τ·ω ≥ 0 along the whole trajector
 cost, −t ≤ u_k ≤ t. The rows are laid out for every problem alike (u rows, peak rows, then
 ω at every grid point, N·(S+1) of them: the solver keeps those factored as path
 constraints); a row a problem does not have holds the constant 1, and `active_rows` marks
-it absent to the solver.
+it absent to the solver. A program may leave out whole families of rows (`Rows`): the
+problems without them are solved by a program without them (`solve_pendulum`).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import functools
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -49,6 +51,36 @@ class PendulumProblem:
 jax.tree_util.register_dataclass(
     PendulumProblem, data_fields=["leg", "task", "cost_weights", "positive_work"], meta_fields=[]
 )
+
+
+class Rows(NamedTuple):
+    """Which families of inequality rows a program lays out: u ≥ 0 and ω ≥ 0 (positive work),
+    t ∓ u ≥ 0 (peak). A problem solved by a program must lack the families it leaves out
+    (`rows_of`)."""
+
+    positive_work: bool = True
+    peak: bool = True
+
+
+ALL_ROWS = Rows()
+NO_ROWS = Rows(positive_work=False, peak=False)
+
+
+def rows_of(batch: PendulumProblem) -> list[Rows]:
+    """The row families of each problem of a batch (leading axis on every leaf), read on the
+    host."""
+    pw = np.asarray(batch.positive_work) > 0.5
+    peak = np.asarray(batch.cost_weights)[:, COSTS.index("peak")] > 0.5
+    return [Rows(bool(a), bool(b)) for a, b in zip(pw, peak)]
+
+
+def _program_rows(rows: Rows) -> Rows:
+    """The rows of the program that solves problems with `rows`: none for the problems without
+    inequality rows, every row for the others. Without the rows they lack, general
+    minimum-RMS problems took 0.84 of the time, and their program compiles in about two thirds
+    of the time. Peak problems took 0.82 without the positive-work rows and positive-work
+    ones 0.97 without the peak rows: not worth a compile of their own (docs/solver.md)."""
+    return NO_ROWS if rows == NO_ROWS else ALL_ROWS
 
 
 @dataclasses.dataclass(frozen=True)
@@ -97,37 +129,46 @@ def _outputs(z, traj, p):
     return objective, terminal, jnp.concatenate([knot_rows, omega_rows])
 
 
-def _knot_outputs(z, traj, p):
-    """The objective, the terminal residuals and the rows on z: u ≥ 0 (positive work) and
-    t ∓ u ≥ 0 (peak), the constant 1 where a problem lacks them."""
+def _knot_outputs(z, traj, p, rows: Rows = ALL_ROWS):
+    """The objective, the terminal residuals and the rows on z of the families in `rows`:
+    u ≥ 0 (positive work) and t ∓ u ≥ 0 (peak), the constant 1 where a problem lacks them."""
     u, t = z[:-1], z[-1]
     peak_weight = p.cost_weights[COSTS.index("peak")]
     objective = (
         p.cost_weights @ surrogate_costs(u, t, traj, p.leg, p.task) + (1 - peak_weight) * t**2
     )
     target = jnp.stack([jnp.asarray(p.task.thetaT_rad, float), jnp.zeros(())])
-    knot_active, _ = _row_masks(p, u.shape[0], traj.state.shape[1])
-    rows = jnp.where(knot_active, jnp.concatenate([u, t - u, t + u]), 1.0)
-    return objective, traj.final_state - target, rows
+    knot_active, _ = _row_masks(p, u.shape[0], traj.state.shape[1], rows)
+    values = jnp.concatenate([u[:0]] + [u] * rows.positive_work + [t - u, t + u] * rows.peak)
+    knot_rows = jnp.where(knot_active, values, 1.0)
+    return objective, traj.final_state - target, knot_rows
 
 
-def _row_masks(p, n_knots, points_per_interval):
-    """Which rows a problem has: (3N,) for u ≥ 0 (positive work) and t ∓ u ≥ 0 (peak), and
-    (N, S+1) for ω ≥ 0 (positive work) at the grid points that carry it: not t = 0, where
-    ω = 0 is fixed, not an interval's first point, which is the previous one's last, and not
-    t = T, where ω = 0 is the terminal constraint."""
+def _row_masks(p, n_knots, points_per_interval, rows: Rows = ALL_ROWS):
+    """Which rows a problem has, of the families in `rows`: (N,) for u ≥ 0 (positive work)
+    and (2N,) for t ∓ u ≥ 0 (peak), concatenated, and (N, S+1) for ω ≥ 0 (positive work) at
+    the grid points that carry it: not t = 0, where ω = 0 is fixed, not an interval's first
+    point, which is the previous one's last, and not t = T, where ω = 0 is the terminal
+    constraint."""
     pw = p.positive_work > 0.5
     peak = p.cost_weights[COSTS.index("peak")] > 0.5
-    knot = jnp.concatenate([jnp.full(n_knots, pw), jnp.full(2 * n_knots, peak)])
+    knot = jnp.concatenate(
+        [jnp.zeros(0, bool)]
+        + [jnp.full(n_knots, pw)] * rows.positive_work
+        + [jnp.full(2 * n_knots, peak)] * rows.peak
+    )
     k = jnp.arange(n_knots)[:, None]
     i = jnp.arange(points_per_interval)[None, :]
     points = (i > 0) & ~((k == n_knots - 1) & (i == points_per_interval - 1))
     return knot, points & pw
 
 
-def shooting_problem(config: DiscreteConfig = DiscreteConfig()) -> nlp.ShootingProblem:
+def shooting_problem(
+    config: DiscreteConfig = DiscreteConfig(), rows: Rows = ALL_ROWS
+) -> nlp.ShootingProblem:
     """`_problem` with its knot-interval structure exposed, for the solver's structured
-    derivatives (`nlp.ShootingProblem`): the same function, far cheaper Hessians."""
+    derivatives (`nlp.ShootingProblem`): the same function, far cheaper Hessians; with
+    `rows`, only those families' rows (the same rows as `_problem`'s of those families)."""
 
     def vector_field(t, x, v, s, p):
         return _field(t, x, v[0] + (v[-1] - v[0]) * s, p.leg, config.linearised)
@@ -137,7 +178,7 @@ def shooting_problem(config: DiscreteConfig = DiscreteConfig()) -> nlp.ShootingP
 
     def outputs(z, states, p):
         traj = trajectory_on_grid(states, z[:-1], p.task.swing_time_s, config.interpolation)
-        return _knot_outputs(z, traj, p)  # the ω rows are path_constraints
+        return _knot_outputs(z, traj, p, rows)  # the ω rows are path_constraints
 
     def path_constraints(x, v, k, i, p):
         _, path_active = _row_masks(p, config.n_knots, config.substeps + 1)
@@ -164,7 +205,7 @@ def shooting_problem(config: DiscreteConfig = DiscreteConfig()) -> nlp.ShootingP
         affine_constraints=True,
         knot_objective=knot_objective,
         stage_objective=stage_objective,
-        path_constraints=path_constraints,
+        path_constraints=path_constraints if rows.positive_work else None,
         # w = (θ, ω, v): only gravity's sin θ is curved, and nothing in the small-angle model
         field_curvature=() if config.linearised else ((0, 0),),
         # unroll=True (straight-line RK4 steps) is not on: 1.2x slower to run and 2.5x slower
@@ -196,30 +237,38 @@ def initial_guess(problem: PendulumProblem, config: DiscreteConfig = DiscreteCon
 # the same compiled program; the padding is not solved.
 @runtime.block_program(rows_per_device=64, padding_mask=True)
 def batch_solver(
-    config: DiscreteConfig = DiscreteConfig(), options: nlp.SolverOptions = nlp.SolverOptions()
+    config: DiscreteConfig = DiscreteConfig(),
+    options: nlp.SolverOptions = nlp.SolverOptions(),
+    rows: Rows = ALL_ROWS,
 ):
     """The pendulum solver's block program: a jitted function of a block `(problems, queued)`,
     `PendulumProblem`s (leading axis on every leaf) and which of them to solve
-    (`nlp.solve_batch`)."""
-    problem = shooting_problem(config)
+    (`nlp.solve_batch`), with the inequality rows of the families in `rows`."""
+    problem = shooting_problem(config, rows)
+    # `solve_pendulum`'s diagnostics take the solutions' states from the solver instead of
+    # rolling every solution out again (6 % of a general problem's time).
+    options = dataclasses.replace(options, keep_states=True)
 
     def solver(block):
         p, queued = block
         z0 = jax.vmap(lambda p: initial_guess(p, config))(p)
-        active = jax.vmap(lambda p: active_rows(p, config))(p)
+        active = None
+        if rows != NO_ROWS:
+            active = jax.vmap(lambda p: active_rows(p, config, rows))(p)
         return nlp.solve_batch(problem, z0, p, options, queued=queued, ineq_active=active)
 
     return jax.jit(solver)
 
 
-def active_rows(p: PendulumProblem, config: DiscreteConfig = DiscreteConfig()):
-    """Which inequality rows of `_outputs` a problem has: the positive-work rows for positive
-    work, the peak epigraph rows for the peak cost. The others are absent to the solver, so a
-    general problem needs no barrier iterations for rows that are not there (a constant row
-    would be, and its multiplier would have to be driven to 0 through the whole barrier
-    schedule: 7-9 iterations instead of 2-3 for the general minimum-RMS problems)."""
-    knot, path = _row_masks(p, config.n_knots, config.substeps + 1)
-    return jnp.concatenate([knot, path.reshape(-1)])
+def active_rows(p: PendulumProblem, config: DiscreteConfig = DiscreteConfig(), rows=ALL_ROWS):
+    """Which inequality rows of `_outputs` a problem has (of the families in `rows`): the
+    positive-work rows for positive work, the peak epigraph rows for the peak cost. The others
+    are absent to the solver, so a general problem needs no barrier iterations for rows that
+    are not there (a constant row would be, and its multiplier would have to be driven to 0
+    through the whole barrier schedule: 7-9 iterations instead of 2-3 for the general
+    minimum-RMS problems)."""
+    knot, path = _row_masks(p, config.n_knots, config.substeps + 1, rows)
+    return jnp.concatenate([knot, path.reshape(-1)] if rows.positive_work else [knot])
 
 
 def stack_problems(problems):
@@ -230,37 +279,57 @@ def stack_problems(problems):
 def solve_pendulum(
     problems, config: DiscreteConfig = DiscreteConfig(), options=nlp.SolverOptions()
 ):
-    """Solve a list of problems with one compiled program, in [`batch_solver`][]'s blocks.
+    """Solve a list of problems in [`batch_solver`][]'s blocks: one compiled program for each
+    set of row families among them (`Rows`; a general problem's program has no inequality
+    rows), the others compiling in the background while the first runs.
 
     **Returns:** a list of dicts with the knot torques, exact costs, end-state errors and the
     convergence report, one per problem, in order.
     """
     require_float64("solve_pendulum")
     batch = stack_problems(problems)
-    res = runtime.run_blocks(batch_solver(config, options), batch)
+    groups: dict[Rows, list[int]] = {}
+    for i, rows in enumerate(rows_of(batch)):
+        groups.setdefault(_program_rows(rows), []).append(i)
+    programs = {rows: batch_solver(config, options, rows) for rows in groups}
+    parts = {rows: batch for rows in groups}
+    if len(groups) > 1:
+        parts = {
+            rows: jax.tree.map(lambda x, i=np.asarray(i): x[i], batch) for rows, i in groups.items()
+        }
+    for rows in list(groups)[1:]:
+        runtime.precompile(programs[rows], parts[rows])
+    solved = {rows: runtime.run_blocks(programs[rows], parts[rows]) for rows in groups}
+    # The results in the problems' order (the fields every program's results share: the
+    # multipliers have each program's own rows).
+    order = np.argsort(np.concatenate(list(groups.values())), kind="stable")
+    res = {
+        field: np.concatenate([getattr(r, field) for r in solved.values()])[order]
+        for field in ("z", "states", "iterations", "max_violation", "converged")
+    }
     small = len(problems) <= _SMALL_BLOCK * runtime.batch_mesh().size
     diag = runtime.run_blocks(
         _diagnostics(config),
-        (res.z[:, :-1], batch),
+        (res["z"][:, :-1], res["states"], batch),
         rows_per_device=_SMALL_BLOCK if small else None,
     )
     # On the host at once: indexing device arrays problem by problem is a dispatch per leaf.
-    res, diag = jax.device_get((res, diag))
+    diag = jax.device_get(diag)
     out = []
     for i in range(len(problems)):
         d = jax.tree_util.tree_map(lambda x, i=i: x[i], diag)
         out.append(
             {
-                "torque_nm": np.asarray(res.z[i, :-1]),
+                "torque_nm": np.asarray(res["z"][i, :-1]),
                 "time_s": d["time_s"],
                 "theta_rad": d["theta_rad"],
                 "costs": {k: float(v) for k, v in d["costs"].items()},
                 "terminal_angle_error_rad": float(d["terminal_error"][0]),
                 "terminal_velocity_rad_s": float(d["terminal_error"][1]),
                 "min_power_w": float(d["min_power_w"]),
-                "iterations": int(res.iterations[i]),
-                "max_violation": float(res.max_violation[i]),
-                "converged": bool(res.converged[i]),
+                "iterations": int(res["iterations"][i]),
+                "max_violation": float(res["max_violation"][i]),
+                "converged": bool(res["converged"][i]),
             }
         )
     return out
@@ -275,8 +344,8 @@ _SMALL_BLOCK = 8
 # time): through a 64-row block, a one-problem call spent a third of its time on padding.
 @runtime.block_program(rows_per_device=64)
 def _diagnostics(config: DiscreteConfig):
-    def one(u, p):
-        traj = trajectory_of(u, p, config)
+    def one(u, states, p):
+        traj = trajectory_on_grid(states, u, p.task.swing_time_s, config.interpolation)
         target = jnp.stack([jnp.asarray(p.task.thetaT_rad, float), jnp.zeros(())])
         return {
             "time_s": traj.t[:, 0],
