@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxswing.models import RK4_A, RK4_B
+from jaxswing.models import RK4_A, RK4_B, rk4_stage_points
 from jaxswing.nlp import _derivatives, _linalg
 from jaxswing.nlp import _problem as nlp_problem
 from jaxswing.nlp import _solver as nlp
@@ -175,9 +175,10 @@ def test_kept_states_are_the_solutions_rollout():
     np.testing.assert_allclose(solved.states, shooting.rollout(solved.z, q), rtol=0, atol=1e-14)
 
 
-def test_rollout_stage_points_are_where_the_field_was_evaluated():
-    """`rollout(points=True)` gives each RK4 step's four stage points, rolled or unrolled: the
-    field's values there are the step's slopes (k_1 at the step's start, y_j = x + a_j·h·k_{j−1}),
+def test_rollout_slopes_give_the_points_where_the_field_was_evaluated():
+    """`rollout(slopes=True)` gives each RK4 step's four stage derivatives, rolled or
+    unrolled, and `rk4_stage_points` the points they were evaluated at: the field there is
+    the slope (k_1 at the step's start, y_j = x + a_j·h·k_{j−1}), the slopes make the step,
     and the grid states are the same as without them."""
     import dataclasses
 
@@ -186,25 +187,33 @@ def test_rollout_stage_points_are_where_the_field_was_evaluated():
     p = pendulum_problem("rms", False, 0.9)
     z = initial_guess(p, config) + 0.3 * jnp.sin(1.7 * jnp.arange(config.n_knots + 1.0))
     v = rolled.interval_inputs(z, p)
-    h = rolled.interval_length(p) / config.substeps
+    dt = rolled.interval_length(p)
+    h = dt / config.substeps
+    n, steps = config.n_knots, config.substeps
     for problem in (rolled, dataclasses.replace(rolled, unroll=True)):
-        states, (t, y, s) = jax.jit(lambda z, q=problem: q.rollout(z, p, points=True))(z)
+        states, slopes = jax.jit(lambda z, q=problem: q.rollout(z, p, slopes=True))(z)
         np.testing.assert_array_equal(states, rolled.rollout(z, p))
-        assert t.shape == s.shape == (config.n_knots, config.substeps, 4)
-        assert y.shape == (config.n_knots, config.substeps, 4, 2)
+        assert slopes.shape == (n, steps, 4, 2)
+        points = lambda x, k_i, k, i: rk4_stage_points(x, k_i, k * dt, dt, steps, i)
+        t, y, s = jax.vmap(jax.vmap(points, (0, 0, None, 0)), (0, 0, 0, None))(
+            states[:, :-1], slopes, jnp.arange(n), jnp.arange(steps)
+        )
+        assert t.shape == s.shape == (n, steps, 4) and y.shape == (n, steps, 4, 2)
         vk = jnp.broadcast_to(v[:, None, None, :], (*t.shape, v.shape[1]))
         field = jax.vmap(lambda t, y, vk, s, q=problem: q.vector_field(t, y, vk, s, p))
         k = field(t.ravel(), y.reshape(-1, 2), vk.reshape(-1, v.shape[1]), s.ravel())
-        k = k.reshape(y.shape)
-        np.testing.assert_allclose(y[:, :, 0], states[:, :-1], rtol=0, atol=1e-15)
+        np.testing.assert_allclose(k.reshape(slopes.shape), slopes, rtol=0, atol=1e-12)
+        np.testing.assert_array_equal(y[:, :, 0], states[:, :-1])
         for j, a in enumerate(RK4_A[1:], start=1):
             np.testing.assert_allclose(
-                y[:, :, j], y[:, :, 0] + a * h * k[:, :, j - 1], rtol=0, atol=1e-13
+                y[:, :, j], y[:, :, 0] + a * h * slopes[:, :, j - 1], rtol=0, atol=1e-15
             )
-        # The step's end from those slopes is the next grid state.
-        ends = y[:, :, 0] + h * jnp.einsum("j,kijx->kix", jnp.asarray(RK4_B), k)
+        ends = y[:, :, 0] + h * jnp.einsum("j,kijx->kix", jnp.asarray(RK4_B), slopes)
         np.testing.assert_allclose(ends, states[:, 1:], rtol=0, atol=1e-13)
-        starts = np.broadcast_to(np.arange(config.substeps) / config.substeps, s.shape[:2])
+        grid = (np.arange(n)[:, None] * steps + np.arange(steps)[None, :]) * h
+        np.testing.assert_allclose(t[:, :, 0], grid, rtol=0, atol=1e-15)
+        np.testing.assert_allclose(t[:, :, 3], grid + h, rtol=0, atol=1e-15)
+        starts = np.broadcast_to(np.arange(steps) / steps, s.shape[:2])
         np.testing.assert_allclose(s[:, :, 0], starts, rtol=0, atol=1e-15)
 
 

@@ -125,22 +125,21 @@ def rk4_interval(vector_field, state, t0, dt, u0, u1, substeps, args):
     return rk4_steps(field, state, t0, dt, substeps)
 
 
-def rk4_steps(field, state, t0, dt, substeps, points=False):
+def rk4_steps(field, state, t0, dt, substeps, slopes=False):
     """`substeps` classic RK4 steps over [t0, t0 + dt] of dx/dt = field(t, x, s), s ∈ [0, 1]
     the fraction of the interval: the states (substeps + 1, n_state). The stage points are
-    those of [`rk4_stages`][]; with `points`, also those points (t, y, s), shapes
-    (substeps, 4), (substeps, 4, n_state) and (substeps, 4)."""
+    those of [`rk4_stages`][]; with `slopes`, also each step's four stage derivatives
+    (substeps, 4, n_state), from which [`rk4_stage_points`][] gives those points."""
 
     def step(x, i):
-        out = rk4_stages(field, x, t0, dt, substeps, i, points)
-        stages = out[0] if points else out
-        x_next = x + (dt / substeps) / 6 * (stages[0] + 2 * stages[1] + 2 * stages[2] + stages[3])
-        return x_next, (x_next, out[1]) if points else x_next
+        ks = rk4_stages(field, x, t0, dt, substeps, i)
+        x_next = x + (dt / substeps) / 6 * (ks[0] + 2 * ks[1] + 2 * ks[2] + ks[3])
+        return x_next, (x_next, ks) if slopes else x_next
 
     _, out = jax.lax.scan(step, state, jnp.arange(substeps))
-    xs, at = out if points else (out, None)
+    xs, ks = out if slopes else (out, None)
     states = jnp.concatenate([state[None], xs], axis=0)
-    return (states, at) if points else states
+    return (states, ks) if slopes else states
 
 
 # Classic RK4: stage j is evaluated at x + RK4_A[j]·h·k_{j-1}, time t + RK4_A[j]·h; the step
@@ -149,28 +148,33 @@ RK4_A = (0.0, 0.5, 0.5, 1.0)
 RK4_B = (1 / 6, 2 / 6, 2 / 6, 1 / 6)
 
 
-def rk4_stages(field, x, t0, dt, substeps, i, points=False):
-    """The four stage derivatives k_1..k_4 (4, n_state) of RK4 step i of an interval; with
-    `points`, also the stage points (t, y, s) they were evaluated at.
+def _stage_point(x, k_prev, a, t0, dt, substeps, i):
+    """Stage point (t, y, s) of RK4 step i with coefficient a, after the stage slope k_prev."""
+    h = dt / substeps
+    return t0 + i * h + a * h, x + a * h * k_prev, i / substeps + a * (1.0 / substeps)
+
+
+def rk4_stages(field, x, t0, dt, substeps, i):
+    """The four stage derivatives k_1..k_4 (4, n_state) of RK4 step i of an interval.
 
     The stages are a loop (`lax.scan`), so that a program holds one copy of the field per
     rollout, not four: the muscle field is most of a program's size, and of its compile."""
-    h = dt / substeps
-    t = t0 + i * h
-    s = i / substeps
-    ds = 1.0 / substeps
 
     def stage(k_prev, a):
-        point = (t + a * h, x + a * h * k_prev, s + a * ds)
-        k = field(*point)
-        return k, (k, point)
+        k = field(*_stage_point(x, k_prev, a, t0, dt, substeps, i))
+        return k, k
 
-    _, (ks, (ts, ys, ss)) = jax.lax.scan(
-        stage, jnp.zeros_like(x), jnp.asarray(RK4_A, jnp.result_type(x, float))
-    )
-    if points:
-        return ks, (ts, ys, ss)
+    _, ks = jax.lax.scan(stage, jnp.zeros_like(x), jnp.asarray(RK4_A, jnp.result_type(x, float)))
     return ks
+
+
+def rk4_stage_points(x, ks, t0, dt, substeps, i):
+    """The points (t, y, s), shapes (4,), (4, n_state), (4,), at which [`rk4_stages`][]
+    evaluated the stage derivatives `ks` of step i from x: the same arithmetic, without the
+    field, so the same points."""
+    a = jnp.asarray(RK4_A, jnp.result_type(x, float))
+    k_prev = jnp.concatenate([jnp.zeros_like(x)[None], ks[:-1]])
+    return jax.vmap(lambda a, k: _stage_point(x, k, a, t0, dt, substeps, i))(a, k_prev)
 
 
 def interval_torques(torque_knots, interpolation: str = "zoh"):

@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..models import RK4_A, RK4_B
+from ..models import RK4_A, RK4_B, rk4_stage_points
 from ._problem import EnsembleProblem, ShootingProblem, _at_grid_points
 
 
@@ -97,8 +97,8 @@ class _Shooting:
 
     def values(self, z):
         """The problem's values at z and what its derivatives there reuse (`derivatives`'s
-        `rollout`): the states and the stage points."""
-        rollout = self.p.rollout(z, self.params, points=True)
+        `rollout`): the states and the RK4 stage derivatives."""
+        rollout = self.p.rollout(z, self.params, slopes=True)
         return self._values(z, rollout[0]), rollout
 
     @staticmethod
@@ -114,13 +114,13 @@ class _Shooting:
         """Values and first derivatives at z from its `rollout` (`values`'s, or None to
         compute it), and the cache `hessian` reuses."""
         if rollout is None:
-            rollout = self.p.rollout(z, self.params, points=True)
-        states, points = rollout
+            rollout = self.p.rollout(z, self.params, slopes=True)
+        states, slopes = rollout
         n = z.shape[0]
         v = self.p.interval_inputs(z, self.params)
         nx = states.shape[-1]
         ks = jnp.arange(states.shape[0])
-        jac_int, nodes = self._interval_jacobians(v, points)  # (N, S+1, n_x, n_x + n_v)
+        jac_int, nodes = self._interval_jacobians(states, slopes, v)  # (N, S+1, n_x, n_x + n_v)
 
         def chain(dx, inputs):
             jk, vzk = inputs
@@ -178,20 +178,24 @@ class _Shooting:
         jy, jv = jax.jacrev(self._field_at, argnums=(1, 0))(v_k, y, t, s)
         return jnp.concatenate([jy, jv], axis=1)
 
-    def _interval_jacobians(self, v, points):
+    def _interval_jacobians(self, states, slopes, v):
         """J_k[i] = ∂X[k][i]/∂ξ_k (N, S+1, n_x, n_x + n_v), stage by stage.
 
-        The field's Jacobian F = ∂f/∂(y, v_k) is taken at every RK4 stage point (t, y, s) of
-        the rollout at once, and the sensitivities chained through the steps by the RK4
-        recurrence (small products). The stage points are the rollout's own (recomputed from
-        the grid states, side by side, they took 2–4 % of a pendulum solve: docs/solver.md).
-        The stage points, the field's Jacobians there and the points' sensitivities ∂y/∂ξ_k
-        are what the Hessian needs (`nodes`)."""
-        t, y, s = points  # (N, S, 4), (N, S, 4, n_x), (N, S, 4)
-        n_int, steps, _, nx = y.shape
+        Every RK4 stage point (t, y, s) of the rollout is rebuilt at once from the grid states
+        and the rollout's stage derivatives (no field evaluation: recomputing them took 2–4 %
+        of a pendulum solve, docs/solver.md), the field's Jacobian F = ∂f/∂(y, v_k) taken
+        there at once, and the sensitivities chained through the steps by the RK4 recurrence
+        (small products). The stage points, the field's Jacobians there and the points'
+        sensitivities ∂y/∂ξ_k are what the Hessian needs (`nodes`)."""
+        n_int, steps, _, nx = slopes.shape
         nv = v.shape[1]
         m = nx + nv
-        h = self.p.interval_length(self.params) / steps
+        dt = self.p.interval_length(self.params)
+        h = dt / steps
+        points = lambda x, k_i, k, i: rk4_stage_points(x, k_i, k * dt, dt, steps, i)
+        t, y, s = jax.vmap(jax.vmap(points, (0, 0, None, 0)), (0, 0, 0, None))(
+            states[:, :-1], slopes, jnp.arange(n_int), jnp.arange(steps)
+        )  # (N, S, 4), (N, S, 4, n_x), (N, S, 4)
         jac_f = _at_nodes(self._field_jacobian, (v,), y, t, s)  # (N, S, 4, n_x, m)
         inputs = jnp.broadcast_to(jnp.eye(nv, m, nx, dtype=y.dtype), (n_int, nv, m))
 
@@ -371,7 +375,7 @@ class _Ensemble:
     def derivatives(self, z, rollouts):
         zm = self._zm(z)
         if rollouts is None:
-            rollouts = jax.vmap(lambda mp: self.p.member.rollout(zm, mp, points=True))(
+            rollouts = jax.vmap(lambda mp: self.p.member.rollout(zm, mp, slopes=True))(
                 self.member_params
             )
 

@@ -134,25 +134,27 @@ class ShootingProblem:
     field_curvature: tuple[tuple[int, int], ...] | None = None
     unroll: bool = False
 
-    def interval(self, x, v_k, k, params, points=False):
-        """The states (S+1, n_x) of interval k from x under inputs v_k; with `points`, also
-        its RK4 stage points (`models.rk4_steps`)."""
+    def interval(self, x, v_k, k, params, slopes=False):
+        """The states (S+1, n_x) of interval k from x under inputs v_k; with `slopes`, also
+        its RK4 stage derivatives (`models.rk4_steps`)."""
         dt = self.interval_length(params)
         field = lambda t, y, s: self.vector_field(t, y, v_k, s, params)
         if self.unroll:
-            return _rk4_straight(field, x, k * dt, dt, self.substeps, points)
-        return rk4_steps(field, x, k * dt, dt, self.substeps, points)
+            return _rk4_straight(field, x, k * dt, dt, self.substeps, slopes)
+        return rk4_steps(field, x, k * dt, dt, self.substeps, slopes)
 
-    def rollout(self, z, params, points=False):
-        """The states X (N, S+1, n_x) on every interval's grid; with `points`, also every
-        RK4 stage point (t, y, s) the rollout evaluated the field at, shapes (N, S, 4),
-        (N, S, 4, n_x) and (N, S, 4): what the derivatives take the field's Jacobians at."""
+    def rollout(self, z, params, slopes=False):
+        """The states X (N, S+1, n_x) on every interval's grid; with `slopes`, also every RK4
+        stage derivative the rollout computed, (N, S, 4, n_x): with the states, they give the
+        stage points (`models.rk4_stage_points`) where the derivatives take the field's
+        Jacobians (returning the points themselves made a pendulum rollout half as slow
+        again; the slopes cost it 2-5 %)."""
         v = self.interval_inputs(z, params)
 
         def step(x, inputs):
             k, vk = inputs
-            out = self.interval(x, vk, k, params, points)
-            return (out[0] if points else out)[-1], out
+            out = self.interval(x, vk, k, params, slopes)
+            return (out[0] if slopes else out)[-1], out
 
         _, out = jax.lax.scan(step, self.initial_state(params), (jnp.arange(v.shape[0]), v))
         return out
@@ -223,24 +225,19 @@ def _at_grid_points(fn, states, v):
     return jax.vmap(per_interval, in_axes=(0, 0, 0, None))(states, v, jnp.arange(n), jnp.arange(s1))
 
 
-def _rk4_straight(field, x, t0, dt, substeps, points=False):
+def _rk4_straight(field, x, t0, dt, substeps, slopes=False):
     """`models.rk4_steps` with its step and stage loops unrolled: the same operations in the
     same order (stage j at t + a_j·h, x + a_j·h·k_{j−1}, s + a_j/S), so the same states."""
     h = dt / substeps
     ds = 1.0 / substeps
-    states, at = [x], []
+    states, steps = [x], []
     for i in range(substeps):
         t, s = t0 + i * h, i / substeps
         k_prev, ks = jnp.zeros_like(x), []
         for a in RK4_A:
-            point = (t + a * h, x + a * h * k_prev, s + a * ds)
-            k_prev = field(*point)
+            k_prev = field(t + a * h, x + a * h * k_prev, s + a * ds)
             ks.append(k_prev)
-            at.append(point)
         x = x + (dt / substeps) / 6 * (ks[0] + 2 * ks[1] + 2 * ks[2] + ks[3])
         states.append(x)
-    if not points:
-        return jnp.stack(states)
-    t, y, s = (jnp.stack([jnp.asarray(v, x.dtype) for v in p]) for p in zip(*at))
-    shape = (substeps, len(RK4_A))
-    return jnp.stack(states), (t.reshape(shape), y.reshape(*shape, -1), s.reshape(shape))
+        steps.append(jnp.stack(ks))
+    return (jnp.stack(states), jnp.stack(steps)) if slopes else jnp.stack(states)

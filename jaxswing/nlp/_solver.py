@@ -205,7 +205,7 @@ class _State(NamedTuple):
     converged: jax.Array  # the convergence test passed at z
     stopped: jax.Array  # the problem iterates no further
     report: Any  # (f, max violation, max dual residual) at z (zeros before the first pass)
-    payload: Any  # what the accepted trial computed for z (the states and stage points) or ()
+    payload: Any  # what the accepted trial computed for z (states, RK4 stage derivatives) or ()
     damping: jax.Array  # the Levenberg damping ρ of the next Hessian
     result: jax.Array  # a `SolverResult` code, final once `stopped`
     failed_searches: jax.Array  # line searches in a row that accepted no trial
