@@ -77,9 +77,9 @@ def rows_of(batch: PendulumProblem) -> list[Rows]:
 def _program_rows(rows: Rows) -> Rows:
     """The rows of the program that solves problems with `rows`: none for the problems without
     inequality rows, every row for the others. Without the rows they lack, general
-    minimum-RMS problems took 0.84 of the time, and their program compiles in about two thirds
-    of the time. Peak problems took 0.82 without the positive-work rows and positive-work
-    ones 0.97 without the peak rows: not worth a compile of their own (docs/solver.md)."""
+    minimum-RMS problems took 0.84 of the time, and their program compiles faster. Peak
+    problems took 0.82 without the positive-work rows and positive-work ones 0.97 without the
+    peak rows: not worth a compile of their own (docs/solver.md, "Levers measured")."""
     return NO_ROWS if rows == NO_ROWS else ALL_ROWS
 
 
