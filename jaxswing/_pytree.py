@@ -18,11 +18,14 @@ def pytree_dataclass(cls):
     return cls
 
 
-def stack_trees(trees):
+def stack_trees(trees, *, on_host=False):
     """Stack a sequence of pytrees of one structure into one pytree of float arrays with a
     leading axis. The leaves are gathered on the host: a device `stack` of many scalars is
     one small dispatch per leaf and tree, which took longer than solving a general pendulum
-    problem."""
+    problem. With `on_host`, they stay numpy arrays, for a batch that is split and laid out
+    on the host anyway (`runtime.run_blocks`): a device round trip and a device gather per
+    leaf less."""
+    to_array = np.asarray if on_host else jnp.asarray
     return jax.tree_util.tree_map(
-        lambda *xs: jnp.asarray(np.stack([np.asarray(x, float) for x in xs])), *trees
+        lambda *xs: to_array(np.stack([np.asarray(x, float) for x in xs])), *trees
     )

@@ -287,16 +287,14 @@ def solve_pendulum(
     convergence report, one per problem, in order.
     """
     require_float64("solve_pendulum")
-    batch = stack_problems(problems)
+    batch = stack_trees(problems, on_host=True)
     groups: dict[Rows, list[int]] = {}
     for i, rows in enumerate(rows_of(batch)):
         groups.setdefault(_program_rows(rows), []).append(i)
     programs = {rows: batch_solver(config, options, rows) for rows in groups}
-    parts = {rows: batch for rows in groups}
-    if len(groups) > 1:
-        parts = {
-            rows: jax.tree.map(lambda x, i=np.asarray(i): x[i], batch) for rows, i in groups.items()
-        }
+    parts = {
+        rows: jax.tree.map(lambda x, i=np.asarray(i): x[i], batch) for rows, i in groups.items()
+    }
     for rows in list(groups)[1:]:
         runtime.precompile(programs[rows], parts[rows])
     solved = {rows: runtime.run_blocks(programs[rows], parts[rows]) for rows in groups}
