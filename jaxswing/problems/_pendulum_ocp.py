@@ -8,8 +8,8 @@ t = T (where ω = 0), which together give τ·ω ≥ 0 along the whole trajector
 cost, −t ≤ u_k ≤ t. The rows are laid out for every problem alike (u rows, peak rows, then
 ω at every grid point, N·(S+1) of them: the solver keeps those factored as path
 constraints); a row a problem does not have holds the constant 1, and `active_rows` marks
-it absent to the solver. A program may leave out whole families of rows (`Rows`): the
-problems without them are solved by a program without them (`solve_pendulum`).
+it absent to the solver. A program may also leave out whole families of rows (`Rows`): the
+problems that have no inequality rows are solved by a program without any (`solve_pendulum`).
 """
 
 from __future__ import annotations
@@ -245,8 +245,8 @@ def batch_solver(
     `PendulumProblem`s (leading axis on every leaf) and which of them to solve
     (`nlp.solve_batch`), with the inequality rows of the families in `rows`."""
     problem = shooting_problem(config, rows)
-    # `solve_pendulum`'s diagnostics take the solutions' states from the solver instead of
-    # rolling every solution out again (6 % of a general problem's time).
+    # `solve_pendulum`'s diagnostics take the solutions' states from the solver: rolling every
+    # solution out again took 6 % of a general problem's time.
     options = dataclasses.replace(options, keep_states=True)
 
     def solver(block):
@@ -279,9 +279,9 @@ def stack_problems(problems):
 def solve_pendulum(
     problems, config: DiscreteConfig = DiscreteConfig(), options=nlp.SolverOptions()
 ):
-    """Solve a list of problems in [`batch_solver`][]'s blocks: one compiled program for each
-    set of row families among them (`Rows`; a general problem's program has no inequality
-    rows), the others compiling in the background while the first runs.
+    """Solve a list of problems in [`batch_solver`][]'s blocks: the problems without inequality
+    rows by a program without any, the others by the program with every row (`Rows`); when a
+    call needs both, the second compiles in the background while the first runs.
 
     **Returns:** a list of dicts with the knot torques, exact costs, end-state errors and the
     convergence report, one per problem, in order.
@@ -311,8 +311,6 @@ def solve_pendulum(
         (res["z"][:, :-1], res["states"], batch),
         rows_per_device=_SMALL_BLOCK if small else None,
     )
-    # On the host at once: indexing device arrays problem by problem is a dispatch per leaf.
-    diag = jax.device_get(diag)
     out = []
     for i in range(len(problems)):
         d = jax.tree_util.tree_map(lambda x, i=i: x[i], diag)
