@@ -66,11 +66,15 @@ ALL_ROWS = Rows()
 NO_ROWS = Rows(positive_work=False, peak=False)
 
 
+def _families(p: PendulumProblem):
+    """Whether a problem (or each of a batch, numpy or traced) has the positive-work rows and
+    the peak rows."""
+    return p.positive_work > 0.5, p.cost_weights[..., COSTS.index("peak")] > 0.5
+
+
 def rows_of(batch: PendulumProblem) -> list[Rows]:
-    """The row families of each problem of a batch (leading axis on every leaf), read on the
-    host."""
-    pw = np.asarray(batch.positive_work) > 0.5
-    peak = np.asarray(batch.cost_weights)[:, COSTS.index("peak")] > 0.5
+    """The row families of each problem of a host batch (leading axis on every leaf)."""
+    pw, peak = (np.asarray(f) for f in _families(batch))
     return [Rows(bool(a), bool(b)) for a, b in zip(pw, peak)]
 
 
@@ -150,8 +154,7 @@ def _row_masks(p, n_knots, points_per_interval, rows: Rows = ALL_ROWS):
     the grid points that carry it: not t = 0, where ω = 0 is fixed, not an interval's first
     point, which is the previous one's last, and not t = T, where ω = 0 is the terminal
     constraint."""
-    pw = p.positive_work > 0.5
-    peak = p.cost_weights[COSTS.index("peak")] > 0.5
+    pw, peak = _families(p)
     knot = jnp.concatenate(
         [jnp.zeros(0, bool)]
         + [jnp.full(n_knots, pw)] * rows.positive_work
@@ -223,11 +226,11 @@ def initial_guess(problem: PendulumProblem, config: DiscreteConfig = DiscreteCon
     accel = (thT - th0) * 0.5 * (jnp.pi / T) ** 2 * jnp.cos(jnp.pi * s)
     leg = problem.leg
     u = leg.inertia_kg_m2 * accel + leg.mass_kg * leg.g_m_s2 * leg.length_m * jnp.sin(theta)
-    u = jnp.where(problem.positive_work > 0.5, jnp.maximum(u, 0.0) + 0.5, u)
+    pw, peak = _families(problem)
+    u = jnp.where(pw, jnp.maximum(u, 0.0) + 0.5, u)
     # The epigraph bound starts strictly above |u| for the peak cost; for the others only
     # its t² term acts, so it starts at that term's minimum (a large start would make
     # Newton's first step on it hit the step cap, which shortens the whole step).
-    peak = problem.cost_weights[COSTS.index("peak")] > 0.5
     t = jnp.where(peak, jnp.max(jnp.abs(u)) * 1.2 + 1.0, 0.0)
     return jnp.concatenate([u, t[None]])
 
