@@ -198,6 +198,12 @@ def shooting_problem(
         h = p.task.swing_time_s / (config.n_knots * config.substeps)
         return p.cost_weights @ stage_costs(torque, states[:, 1], h, p.leg, p.task)
 
+    # The solver traces these under several transformations (values, derivatives, Hessian,
+    # shape queries); jitted, each is traced once and its jaxpr reused, which takes about a
+    # seventh off tracing the solver's program (docs/solver.md, "Where the compile goes").
+    vector_field, outputs, path_constraints, knot_objective, stage_objective = map(
+        jax.jit, (vector_field, outputs, path_constraints, knot_objective, stage_objective)
+    )
     return nlp.ShootingProblem(
         vector_field=vector_field,
         interval_length=lambda p: p.task.swing_time_s / config.n_knots,
