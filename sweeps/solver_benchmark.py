@@ -63,8 +63,9 @@ difference of the optimal costs against CasADi/IPOPT (`max_rel_cost_diff`: jaxsw
 pendulum solver's two block programs took to trace, lower and compile (XLA) as the first work
 of a fresh process (`no_rows`: the program for problems without inequality rows, which
 `solve_pendulum` solves the general minimum-RMS ones with; `all_rows`: the one with every
-row, for the others; each `trace_s`, `lower_s`, `xla_s`, `total_s`; `--solver-compile ROWS`
-is that process);
+row, for the others; each `trace_s`, `lower_s`, `xla_s`, `total_s` of the fresh process with
+the median total of `--compile-samples` (3; 1 for `--quick`), and `samples_total_s` every
+process's total; `--solver-compile ROWS` is one such process);
 `muscle` the same keys for the muscle set
 (`scipy_s_per_problem` is null when `--muscle-scipy-max 0`); `machine` the platform, jax and
 jaxlib versions and date. `--quick` is the small version the test suite runs (~20 s):
@@ -113,6 +114,12 @@ def parse_args(argv=None):
     p.add_argument("--quick", action="store_true", help="small and fast (for the tests)")
     p.add_argument("--skip-muscle", action="store_true", help="pendulum only")
     p.add_argument(
+        "--compile-samples",
+        type=int,
+        default=3,
+        help="fresh processes that time each solver program's compile (the median reported)",
+    )
+    p.add_argument(
         "--solver-compile",
         choices=SOLVER_PROGRAMS,
         help="only time the compile of the pendulum solver's program for problems with no "
@@ -129,11 +136,14 @@ def parse_args(argv=None):
     args = p.parse_args(argv)
     if args.quick:
         args.batches, args.repeats, args.scipy_max = "4", 1, 2
+        args.compile_samples = 1
         args.skip_muscle = True
     args.batches = [int(b) for b in args.batches.split(",") if b.strip()]
     for b in args.batches + [args.muscle_batch]:
         if b < 2 or b % 2:
             p.error(f"batch sizes must be even and ≥ 2, got {b}")
+    if args.compile_samples < 1:
+        p.error(f"--compile-samples must be at least 1, got {args.compile_samples}")
     if args.cpu_devices < 0:
         p.error(f"--cpu-devices must be 0 (one per core) or positive, got {args.cpu_devices}")
     return args
@@ -255,28 +265,36 @@ def pendulum_solver_compile(rows):
         pendulum_problem,
         stack_problems,
     )
+    from jaxswing.runtime import _collector
 
     every = rows == "all_rows"
     batch = stack_problems([pendulum_problem("rms", every, 1.0)])
     program = batch_solver(rows=ALL_ROWS if every else NO_ROWS)
     blocks, _, fn = _blocks_and_function(program, batch)
-    t0 = time.perf_counter()
-    traced = fn.trace(blocks[0])
-    t1 = time.perf_counter()
-    lowered = traced.lower()
-    t2 = time.perf_counter()
-    lowered.compile()
-    t3 = time.perf_counter()
+    with _collector.paused():  # as `runtime.run_blocks` compiles
+        t0 = time.perf_counter()
+        traced = fn.trace(blocks[0])
+        t1 = time.perf_counter()
+        lowered = traced.lower()
+        t2 = time.perf_counter()
+        lowered.compile()
+        t3 = time.perf_counter()
     return {"trace_s": t1 - t0, "lower_s": t2 - t1, "xla_s": t3 - t2, "total_s": t3 - t0}
 
 
-def fresh_process_solver_compile(rows, cpu_devices):
-    """`pendulum_solver_compile` in a new process (this one has compiled things already)."""
+def fresh_process_solver_compile(rows, cpu_devices, samples=1):
+    """`pendulum_solver_compile` in `samples` new processes (this one has compiled things
+    already), one after another: the sample with the median total, and every total
+    (`samples_total_s`, in order), since on a shared machine one sample can be far off."""
     cmd = [sys.executable, __file__, "--solver-compile", rows, "--cpu-devices", str(cpu_devices)]
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
-    if proc.returncode:
-        raise RuntimeError(f"the solver-compile process failed: {proc.stderr[-2000:]}")
-    return json.loads(proc.stdout)
+    runs = []
+    for _ in range(samples):
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
+        if proc.returncode:
+            raise RuntimeError(f"the solver-compile process failed: {proc.stderr[-2000:]}")
+        runs.append(json.loads(proc.stdout))
+    median = sorted(runs, key=lambda r: r["total_s"])[(samples - 1) // 2]
+    return {**median, "samples_total_s": [r["total_s"] for r in runs]}
 
 
 def jaxswing_pendulum(cases, repeats):
@@ -1095,12 +1113,15 @@ def main(argv=None):
     result["pendulum_solver_compile"] = {}
     for rows in SOLVER_PROGRAMS:
         log(f"pendulum solver's block ({rows}): compiling in a fresh process ...", quiet)
-        compile_fresh = fresh_process_solver_compile(rows, args.cpu_devices)
+        compile_fresh = fresh_process_solver_compile(rows, args.cpu_devices, args.compile_samples)
         result["pendulum_solver_compile"][rows] = compile_fresh
+        parts = ("trace_s", "lower_s", "xla_s")
         log(
-            "  "
-            + ", ".join(f"{k[:-2]} {v:.2f} s" for k, v in compile_fresh.items() if k != "total_s")
-            + f": {compile_fresh['total_s']:.2f} s",
+            "  median "
+            + ", ".join(f"{k[:-2]} {compile_fresh[k]:.2f} s" for k in parts)
+            + f": {compile_fresh['total_s']:.2f} s (samples "
+            + " / ".join(f"{t:.2f}" for t in compile_fresh["samples_total_s"])
+            + " s)",
             quiet,
         )
     for batch in args.batches:

@@ -55,10 +55,41 @@ def test_quick_run_prints_the_json_and_the_costs_agree():
     assert out["muscle"]["skipped"] == "--quick"
     assert set(out["pendulum_solver_compile"]) == {"no_rows", "all_rows"}
     for compile_s in out["pendulum_solver_compile"].values():
-        assert set(compile_s) == {"trace_s", "lower_s", "xla_s", "total_s"}
-        assert min(compile_s.values()) > 0
+        assert set(compile_s) == {"trace_s", "lower_s", "xla_s", "total_s", "samples_total_s"}
+        assert compile_s["samples_total_s"] == [compile_s["total_s"]]  # one sample when quick
         parts = compile_s["trace_s"] + compile_s["lower_s"] + compile_s["xla_s"]
+        assert min(compile_s["trace_s"], compile_s["lower_s"], compile_s["xla_s"]) > 0
         assert abs(compile_s["total_s"] - parts) < 1e-6
+
+
+def test_compile_samples_report_the_median_process(monkeypatch):
+    """Of several fresh processes, the one with the median total is reported, with every
+    total in order; a failed process is an error naming it."""
+    sys.path.insert(0, str(SCRIPT.parent))
+    import solver_benchmark as sb
+
+    totals = iter([5.0, 3.0, 4.0, 9.0])
+
+    def run(cmd, **kwargs):
+        assert cmd[1:4] == [sb.__file__, "--solver-compile", "all_rows"]
+        t = next(totals)
+        stdout = json.dumps({"trace_s": t / 4, "lower_s": t / 4, "xla_s": t / 2, "total_s": t})
+        return subprocess.CompletedProcess(cmd, 0, stdout=stdout, stderr="")
+
+    monkeypatch.setattr(sb.subprocess, "run", run)
+    out = sb.fresh_process_solver_compile("all_rows", 2, samples=3)
+    assert out == {
+        "trace_s": 1.0,
+        "lower_s": 1.0,
+        "xla_s": 2.0,
+        "total_s": 4.0,
+        "samples_total_s": [5.0, 3.0, 4.0],
+    }
+    monkeypatch.setattr(
+        sb.subprocess, "run", lambda cmd, **kw: subprocess.CompletedProcess(cmd, 1, "", "boom")
+    )
+    with pytest.raises(RuntimeError, match="solver-compile process failed: boom"):
+        sb.fresh_process_solver_compile("no_rows", 2, samples=2)
 
 
 def test_casadi_muscle_model_is_jaxswings():

@@ -37,7 +37,7 @@ from collections.abc import Callable
 
 import jax
 
-from . import _programs
+from . import _collector, _programs
 from ._sharding import batch_mesh, chunk_blocks, join_blocks, sharded_function
 
 
@@ -96,10 +96,12 @@ def run_blocks(program: BlockProgram, batch, *, rows_per_device: int | None = No
     mesh = batch_mesh() if mesh is None else mesh
     rows = program.rows_per_device if rows_per_device is None else rows_per_device
     blocks, positions = chunk_blocks(batch, rows, mesh, program.padding_mask)
-    call = _precompiled(program, mesh, blocks[0])
-    if call is None:
-        call = _program(program, mesh, blocks[0])
-    outs = [call(b) for b in blocks]
+    with _collector.paused():  # the first call traces and compiles, unless done before
+        call = _precompiled(program, mesh, blocks[0])
+        if call is None:
+            call = _program(program, mesh, blocks[0])
+        outs = [call(blocks[0])]
+    outs += [call(b) for b in blocks[1:]]
     if mesh.size > 1 and jax.process_count() > 1:
         from jax.experimental import multihost_utils
 
@@ -129,7 +131,8 @@ def precompile(program: BlockProgram, example, *, rows_per_device: int | None = 
     def compile_it():
         if future.set_running_or_notify_cancel():
             try:
-                future.set_result(_program(program, mesh, block).lower(block).compile())
+                with _collector.paused():
+                    future.set_result(_program(program, mesh, block).lower(block).compile())
             except BaseException as e:  # noqa: BLE001 (handed to whoever waits on it)
                 future.set_exception(e)
 
