@@ -1,7 +1,7 @@
 """Side-by-side solver benchmark (issue 6): jaxswing vs CasADi + IPOPT vs scipy SLSQP.
 
     python sweeps/solver_benchmark.py [--batches 4,64,256] [--muscle-batch 8] [--repeats 3]
-                                      [--scipy-max 16] [--json] [--quick]
+                                      [--scipy-max 16] [--compile-samples 3] [--json] [--quick]
 
 The same problems, the same knots (N = 20, zero-order hold), the same dynamics, the same
 integrator (classic RK4 on the same grid: 20 steps per knot for the pendulum, 40 for the

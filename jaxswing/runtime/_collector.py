@@ -2,8 +2,8 @@
 
 Tracing a solver program builds tens of thousands of small objects (tracers, equations,
 avals) that live until the trace ends; each time CPython's allocation counters pass their
-thresholds it collects, walking every object the process holds, none of which is garbage
-yet. That was about a tenth of tracing and lowering the pendulum solver's program
+thresholds it collects, walking those objects (and, every so often, every object the process
+holds), none of which is garbage yet. That was about 8 % of tracing and lowering the pendulum solver's program
 (docs/solver.md, "Where the compile goes"). [`paused`][] turns the collector off for the
 duration and back on after (it collects then as usual); nested and concurrent pauses (a
 program compiling in the background while another compiles) share one pause.
