@@ -7,7 +7,9 @@ Two settings are the caller's to make, at the start of the program:
   `jax.config.update("jax_enable_x64", True)`;
 - optionally, XLA's settings for the CPU (shorter compiles, small loops compiled whole),
   before JAX first runs anything: `jaxswing.enable_fast_compile()` (docs/performance.md says
-  what they do).
+  what they do);
+- optionally, programs kept between runs, compiled and traced:
+  `jaxswing.enable_compilation_cache()` (docs/performance.md, "Compilation cache").
 
 The subpackages, each with its public API in its `__init__` (docs/architecture.md):
 `models` → `nlp` → `problems` → `profiles` → `pipeline`, with `runtime` for batching.
@@ -43,6 +45,7 @@ from .problems import (
     solve_pendulum,
 )
 from .profiles import export_profile, family_torque, profile_document, reoptimise
+from .runtime import enable_compilation_cache
 
 
 def enable_fast_compile() -> list[str]:
@@ -71,6 +74,7 @@ __all__ = [
     "Trajectory",
     "__version__",
     "calibrate",
+    "enable_compilation_cache",
     "enable_fast_compile",
     "exact_costs",
     "export_profile",

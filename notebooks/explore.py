@@ -69,6 +69,9 @@ from jaxswing.profiles import (
 jaxswing.enable_fast_compile()
 # jaxswing's solvers need float64; a program turns it on once, before any JAX array exists.
 jax.config.update("jax_enable_x64", True)
+# Compiled and traced programs kept between sessions (`$JAXSWING_CACHE_DIR`, else
+# ~/.cache/jaxswing/xla): the next session's first solve skips most of its compile.
+jaxswing.enable_compilation_cache()
 
 # Inside Jupyter the inline backend draws the figures; elsewhere without a display, use Agg.
 INLINE = "inline" in matplotlib.get_backend()

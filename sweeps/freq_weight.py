@@ -186,7 +186,8 @@ def main(argv=None):
     import jax
 
     jax.config.update("jax_enable_x64", True)
-    enable_compilation_cache()
+    # Compiled and traced programs kept between runs: a second run skips most of the JIT wait.
+    jaxswing.enable_compilation_cache()
     from jaxswing import pipeline
 
     # The muscle and profile stages' big solver programs compile ahead while the stages
@@ -262,28 +263,6 @@ def main(argv=None):
     _write_json(summary_path, summary)
     progress(f"wrote {summary_path} and {out / 'figures'}")
     return 0
-
-
-def enable_compilation_cache():
-    """Keep compiled XLA programs between runs, and the solvers' block programs in traced form
-    (`jaxswing.runtime.keep_programs`): a second run skips most of the JIT wait. Removing the
-    folder clears both (docs/performance.md).
-
-    The folder is `$JAXSWING_CACHE_DIR`, else `~/.cache/jaxswing/xla` (the traced programs
-    in its `exported/`); set the variable to an empty string to turn both off.
-    """
-    import jax
-
-    from jaxswing import runtime
-
-    folder = os.environ.get("JAXSWING_CACHE_DIR", str(Path.home() / ".cache" / "jaxswing" / "xla"))
-    if folder:
-        jax.config.update("jax_compilation_cache_dir", folder)
-        # Also the programs of 0.1-1 s (fits, swings, reports: about 5 s a run). Caching every
-        # program, tiny ones included, saved 7 s more of a cached smoke run but cost about as
-        # much in writes on the first run.
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.1)
-        runtime.keep_programs(Path(folder) / "exported")
 
 
 def _write_json(path, obj):

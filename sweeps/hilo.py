@@ -349,9 +349,9 @@ def main(argv=None) -> int:
 
     jax.config.update("jax_enable_x64", True)
     # Every `next` is a new process: reuse its compiled programs from the last one.
-    from freq_weight import enable_compilation_cache
+    import jaxswing
 
-    enable_compilation_cache()
+    jaxswing.enable_compilation_cache()
     try:
         return cmd_next(args) if args.command == "next" else cmd_best(args)
     except BadInput as exc:

@@ -97,3 +97,52 @@ def test_run_blocks_runs_the_stored_program(folder):
     kept = runtime.run_blocks(program, tree)
     assert len(list(folder.glob("*.exported"))) == 1
     assert _equal(kept, jax.device_get(FN(tree)))
+
+
+@pytest.fixture
+def jax_options(monkeypatch):
+    """JAX's options as `enable_compilation_cache` sets them, recorded instead of set (the
+    process's own compilation cache is set up once and stays as it is); the kept-programs
+    folder restored after."""
+    options = {}
+    monkeypatch.setattr(jax.config, "update", lambda name, value: options.__setitem__(name, value))
+    monkeypatch.setattr(programs, "_LOADED", {})
+    kept = programs.folder()
+    yield options
+    programs.enable(kept)
+
+
+def test_enable_compilation_cache_keeps_both_in_one_folder(tmp_path, monkeypatch, jax_options):
+    """The folder from the argument, else the environment, else ~/.cache/jaxswing/xla: JAX's
+    compilation cache there, the traced programs in its exported/; an empty variable is off."""
+    monkeypatch.setenv("JAXSWING_CACHE_DIR", str(tmp_path / "env"))
+    assert runtime.enable_compilation_cache(tmp_path / "arg") == tmp_path / "arg"
+    assert jax_options == {
+        "jax_compilation_cache_dir": str(tmp_path / "arg"),
+        "jax_persistent_cache_min_compile_time_secs": 0.1,
+    }
+    assert programs.folder() == tmp_path / "arg" / "exported"
+
+    assert runtime.enable_compilation_cache() == tmp_path / "env"
+    assert jax_options["jax_compilation_cache_dir"] == str(tmp_path / "env")
+    assert programs.folder() == tmp_path / "env" / "exported"
+
+    monkeypatch.delenv("JAXSWING_CACHE_DIR")
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    home = tmp_path / "home" / ".cache" / "jaxswing" / "xla"
+    assert runtime.enable_compilation_cache() == home
+    assert programs.folder() == home / "exported"
+
+    monkeypatch.setenv("JAXSWING_CACHE_DIR", "")
+    jax_options.clear()
+    programs.enable(None)
+    assert runtime.enable_compilation_cache() is None
+    assert jax_options == {}  # JAX's options left as they were
+    assert programs.folder() is None
+
+
+def test_enable_compilation_cache_is_the_public_one():
+    import jaxswing
+
+    assert jaxswing.enable_compilation_cache is runtime.enable_compilation_cache
+    assert "enable_compilation_cache" in jaxswing.__all__

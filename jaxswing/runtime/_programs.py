@@ -10,8 +10,9 @@ A program is found again by its name (its block program's: the factory and its a
 `jaxswing.runtime.block_program`), its inputs' structure, shapes, dtypes and shardings, the
 versions of jax, jaxlib, diffrax, equinox and numpy, the backend and devices, and a digest of
 every source file of jaxswing (all subpackages) and hardware_bridge: any edit to either traces
-afresh, so a kept program is never stale. Nothing is kept until [`enable`][] names a folder.
-How to clear them (and the compilation cache) is in docs/performance.md.
+afresh, so a kept program is never stale. Nothing is kept until [`enable`][] names a folder;
+[`enable_compilation_cache`][], for an entry point (a script, a notebook), turns on both
+this and JAX's compilation cache in one folder. How to clear them is in docs/performance.md.
 """
 
 from __future__ import annotations
@@ -69,6 +70,36 @@ def stored(call: Callable, name: str, block) -> Callable:
     run = jax.jit(lambda tree: jax.tree.unflatten(out_tree, exported.call(*jax.tree.leaves(tree))))
     with _LOCK:
         return _LOADED.setdefault(path, run)
+
+
+CACHE_ENV = "JAXSWING_CACHE_DIR"
+DEFAULT_CACHE = Path("~/.cache/jaxswing/xla")
+
+
+def enable_compilation_cache(folder: str | os.PathLike | None = None) -> Path | None:
+    """Keep compiled XLA programs between runs (JAX's persistent compilation cache) and the
+    block programs in traced form ([`enable`][], in the folder's `exported/`): a later
+    process skips most of the JIT wait, tracing included. Set JAX's options: call it once, in
+    an entry point, not from library code.
+
+    **Arguments:**
+    - `folder`: where; default `$JAXSWING_CACHE_DIR`, else `~/.cache/jaxswing/xla`. An empty
+      `$JAXSWING_CACHE_DIR` turns both caches off. Removing the folder clears both.
+
+    **Returns:** the folder, or None when off.
+    """
+    if folder is None:
+        folder = os.environ.get(CACHE_ENV, str(DEFAULT_CACHE.expanduser()))
+        if not folder:
+            return None
+    path = Path(folder).expanduser()
+    jax.config.update("jax_compilation_cache_dir", str(path))
+    # Also the programs of 0.1-1 s (fits, swings, reports: about 5 s a sweep). Caching every
+    # program, tiny ones included, saved 7 s more of a cached smoke run but cost about as
+    # much in writes on the first run.
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.1)
+    enable(path / "exported")
+    return path
 
 
 def folder() -> Path | None:
