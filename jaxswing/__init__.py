@@ -1,7 +1,7 @@
 """jaxswing: differentiable design of hip-exoskeleton swing-assistance torque profiles.
 
 Importing jaxswing changes nothing in the process: no JAX setting, no environment variable.
-Two settings are the caller's to make, at the start of the program:
+These settings are the caller's to make, at the start of the program:
 
 - float64, which every solver needs (it refuses float32 with [`Float64Required`][]):
   `jax.config.update("jax_enable_x64", True)`;
