@@ -89,7 +89,7 @@ def enable_compilation_cache(folder: str | os.PathLike | None = None) -> Path | 
     **Returns:** the folder, or None when off.
     """
     if folder is None:
-        folder = os.environ.get(CACHE_ENV, str(DEFAULT_CACHE.expanduser()))
+        folder = os.environ.get(CACHE_ENV, str(DEFAULT_CACHE))
         if not folder:
             return None
     path = Path(folder).expanduser()
